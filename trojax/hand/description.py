@@ -342,10 +342,10 @@ def _mjcf_joint(m, b: int, body_name, joint_name, mimic, source: str) -> JointDe
   if len(ids) > 1:
     raise TrojaxError(f"{source}: body {child!r} has {len(ids)} joints; trojax needs one joint per body")
   i = ids[0]
-  kinds = {mujoco.mjtJoint.mjJNT_HINGE: "revolute", mujoco.mjtJoint.mjJNT_SLIDE: "prismatic"}
-  if m.jnt_type[i] not in kinds:
+  kinds = {int(mujoco.mjtJoint.mjJNT_HINGE): "revolute", int(mujoco.mjtJoint.mjJNT_SLIDE): "prismatic"}
+  if int(m.jnt_type[i]) not in kinds:
     raise TrojaxError(f"{source}: joint {joint_name[i]!r} is a free or ball joint; trojax needs hinge or slide")
-  kind = kinds[m.jnt_type[i]]
+  kind = kinds[int(m.jnt_type[i])]
   lower, upper = (float(m.jnt_range[i, 0]), float(m.jnt_range[i, 1])) if m.jnt_limited[i] else (-np.pi, np.pi)
   if kind == "revolute" and not m.jnt_limited[i]:
     kind = "continuous"
@@ -362,7 +362,7 @@ def _mjcf_mimic(m, joint_name, source: str) -> dict[str, Mimic]:
 
   out = {}
   for e in range(m.neq):
-    if m.eq_type[e] != mujoco.mjtEq.mjEQ_JOINT or not m.eq_active0[e]:
+    if int(m.eq_type[e]) != int(mujoco.mjtEq.mjEQ_JOINT) or not m.eq_active0[e]:
       continue
     j1, j2 = int(m.eq_obj1id[e]), int(m.eq_obj2id[e])
     c = np.asarray(m.eq_data[e, :5], dtype=np.float64)
@@ -376,25 +376,25 @@ def _mjcf_geoms(m, b: int) -> tuple[Geometry, ...]:
   """Collision geoms (contype or conaffinity set) of body b; its visual geoms when it has none."""
   import mujoco
 
-  G = mujoco.mjtGeom
+  G = mujoco.mjtGeom  # compared as ints below: numpy ints and pybind enums do not always hash alike
   ids = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b]
   collide = [g for g in ids if m.geom_contype[g] or m.geom_conaffinity[g]]
   out = []
   for g in collide or ids:
-    T, s, t = _transform(m.geom_pos[g], _quat_wxyz_to_R(m.geom_quat[g])), m.geom_size[g], m.geom_type[g]
-    if t == G.mjGEOM_BOX:
+    T, s, t = _transform(m.geom_pos[g], _quat_wxyz_to_R(m.geom_quat[g])), m.geom_size[g], int(m.geom_type[g])
+    if t == int(G.mjGEOM_BOX):
       out.append(Geometry("box", T, 2.0 * np.asarray(s[:3], dtype=np.float64)))
-    elif t == G.mjGEOM_SPHERE:
+    elif t == int(G.mjGEOM_SPHERE):
       out.append(Geometry("sphere", T, np.array([s[0]], dtype=np.float64)))
-    elif t in (G.mjGEOM_CAPSULE, G.mjGEOM_CYLINDER):
-      kind = "capsule" if t == G.mjGEOM_CAPSULE else "cylinder"
+    elif t in (int(G.mjGEOM_CAPSULE), int(G.mjGEOM_CYLINDER)):
+      kind = "capsule" if t == int(G.mjGEOM_CAPSULE) else "cylinder"
       out.append(Geometry(kind, T, np.array([s[0], 2.0 * s[1]], dtype=np.float64)))
-    elif t == G.mjGEOM_MESH:
+    elif t == int(G.mjGEOM_MESH):
       k = m.geom_dataid[g]
       v0, nv, f0, nf = m.mesh_vertadr[k], m.mesh_vertnum[k], m.mesh_faceadr[k], m.mesh_facenum[k]
       out.append(Geometry("mesh", T, vertices=np.array(m.mesh_vert[v0:v0 + nv], dtype=np.float64),
                           faces=np.array(m.mesh_face[f0:f0 + nf], dtype=np.int64)))
-    elif t == G.mjGEOM_ELLIPSOID:
+    elif t == int(G.mjGEOM_ELLIPSOID):
       # No ellipsoid primitive downstream (MJX cannot collide it with meshes): its bounding sphere.
       out.append(Geometry("sphere", T, np.array([float(np.max(s[:3]))])))
   return tuple(out)

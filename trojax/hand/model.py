@@ -42,6 +42,7 @@ class HandModel:
   upper: np.ndarray  # (J,)
   rest: np.ndarray  # (J,) open rest pose
   T_root_palm: np.ndarray  # (4,4) canonical palm frame in the root link frame
+  features: object = None  # LinkFeatures of the graph links (features.py), attached by load_hand
 
   @property
   def num_links(self) -> int:
@@ -55,7 +56,7 @@ class HandModel:
 jax.tree_util.register_dataclass(
     HandModel,
     data_fields=["origin", "post", "axis", "multiplier", "offset", "lower", "upper", "rest",
-                 "T_root_palm"],
+                 "T_root_palm", "features"],
     meta_fields=["name", "link_names", "joint_names", "parent", "kind", "source", "has_post"],
 )
 

@@ -1,0 +1,177 @@
+"""Forward kinematics against yourdfpy (float64) and MuJoCo's C kinematics; jit, grad, mimic."""
+
+from __future__ import annotations
+
+import io
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+import yourdfpy
+
+import trojax
+from trojax.hand.description import urdf_for_yourdfpy
+from trojax.hand.library import load_description
+from trojax.hand.model import build_hand, forward_kinematics, joint_values
+
+DATA = Path(__file__).parent / "data"
+PROCEDURAL = [f"procedural:{s}" for s in range(20)]
+FILES = [str(DATA / "mimic_prismatic.urdf"), str(DATA / "anchored.xml")]
+HANDS = PROCEDURAL + FILES + trojax.list_hands()
+
+
+@pytest.fixture(scope="module", params=HANDS)
+def loaded(request):
+  desc, rest, T_root_palm = load_description(request.param)
+  return desc, build_hand(desc, rest=rest, T_root_palm=T_root_palm)
+
+
+def random_configs(hand, n: int, seed: int = 0):
+  rng = np.random.default_rng(seed)
+  q = rng.uniform(hand.lower, hand.upper, size=(n, hand.num_joints))
+  rot = jax.vmap(trojax.se3.exp_so3)(jnp.asarray(rng.normal(size=(n, 3))))
+  T = np.tile(np.eye(4), (n, 1, 1))
+  T[:, :3, :3], T[:, :3, 3] = np.asarray(rot), rng.normal(scale=0.3, size=(n, 3))
+  return jnp.asarray(T), jnp.asarray(q)
+
+
+def all_joint_values(desc, hand, q) -> dict[str, float]:
+  """Every non-fixed joint's value (mimic expanded) by name, from trojax's expansion."""
+  vals = np.asarray(joint_values(hand, q))
+  return {j.name: float(vals[hand.link_names.index(j.child)]) for j in desc.joints if j.type != "fixed"}
+
+
+def test_matches_yourdfpy(loaded):
+  desc, hand = loaded
+  if not desc.source.endswith(".urdf"):
+    pytest.skip("MJCF: compared against MuJoCo below")
+  urdf = yourdfpy.URDF.load(io.StringIO(urdf_for_yourdfpy(Path(desc.source).read_text())),
+                            build_scene_graph=True, load_meshes=False)
+  T_world_root, q = random_configs(hand, 100)
+  fk = jax.jit(jax.vmap(forward_kinematics, in_axes=(None, 0, 0)))(hand, T_world_root, q)
+  for b in range(100):
+    vals = all_joint_values(desc, hand, q[b])
+    urdf.update_cfg({n: vals[n] for n in urdf.actuated_joint_names})
+    for i, link in enumerate(hand.link_names):
+      ref = np.asarray(T_world_root[b]) @ urdf.get_transform(link, desc.root)
+      assert np.abs(np.asarray(fk[b, i, :3, 3]) - ref[:3, 3]).max() < 1e-6, (link, b)
+      assert rotation_error(np.asarray(fk[b, i, :3, :3]), ref[:3, :3]) < 1e-6, (link, b)
+
+
+def test_yourdfpy_mimic_expansion_agrees(loaded):
+  """yourdfpy expands mimic joints itself: its value for every joint equals trojax's."""
+  desc, hand = loaded
+  if not desc.source.endswith(".urdf"):
+    pytest.skip("URDF only")
+  urdf = yourdfpy.URDF.load(io.StringIO(urdf_for_yourdfpy(Path(desc.source).read_text())),
+                            build_scene_graph=True, load_meshes=False)
+  _, q = random_configs(hand, 5, seed=3)
+  for b in range(5):
+    vals = all_joint_values(desc, hand, q[b])
+    urdf.update_cfg({n: vals[n] for n in urdf.actuated_joint_names})
+    cfg = dict(zip(urdf.actuated_joint_names, urdf.cfg))
+    for j in desc.joints:
+      if j.mimic is not None and j.name in [x.name for x in urdf.robot.joints]:
+        src = urdf.robot.joints[[x.name for x in urdf.robot.joints].index(j.name)].mimic
+        expected = src.multiplier * vals[src.joint] + src.offset
+        assert abs(vals[j.name] - expected) < 1e-12
+    assert all(abs(cfg[n] - vals[n]) < 1e-12 for n in cfg)
+
+
+def rotation_error(R1, R2) -> float:
+  c = np.clip((np.trace(R1.T @ R2) - 1.0) / 2.0, -1.0, 1.0)
+  return float(np.arccos(c)) if c < 1 - 1e-15 else float(np.linalg.norm(R1 - R2))
+
+
+def mujoco_model(desc):
+  """MuJoCo's own model of the description: MJCF as is; URDF with geometry stripped.
+
+  Stripping keeps the kinematics (origins, axes) and spares mesh loading; every link gets an
+  inertial so MuJoCo keeps geometry-less links as bodies, and static fusion is off.
+  """
+  if desc.source.endswith(".xml"):
+    return mujoco.MjModel.from_xml_path(desc.source)
+  root = ET.fromstring(urdf_for_yourdfpy(Path(desc.source).read_text()))
+  for link in root.iter("link"):
+    for tag in ("visual", "collision", "inertial"):
+      for el in link.findall(tag):
+        link.remove(el)
+    ET.SubElement(link, "inertial").extend([
+        ET.Element("mass", value="0.01"),
+        ET.Element("inertia", ixx="1e-6", iyy="1e-6", izz="1e-6", ixy="0", ixz="0", iyz="0")])
+  for j in root.iter("joint"):
+    for el in j.findall("mimic"):
+      j.remove(el)
+  ET.SubElement(ET.SubElement(root, "mujoco"), "compiler", fusestatic="false", discardvisual="false")
+  return mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+
+
+def test_matches_mujoco(loaded):
+  desc, hand = loaded
+  m = mujoco_model(desc)
+  d = mujoco.MjData(m)
+  _, q = random_configs(hand, 100, seed=1)
+  root_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, desc.root)
+  if root_body < 0:  # MuJoCo's URDF import names the root after the robot in some versions
+    pytest.fail(f"MuJoCo has no body named {desc.root!r}")
+  fk = jax.jit(jax.vmap(forward_kinematics, in_axes=(None, None, 0)))(hand, jnp.eye(4), q)
+  for b in range(100):
+    vals = all_joint_values(desc, hand, q[b])
+    for name, v in vals.items():
+      jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+      d.qpos[m.jnt_qposadr[jid]] = v
+    mujoco.mj_kinematics(m, d)
+    T_world_root = np.eye(4)
+    T_world_root[:3, :3], T_world_root[:3, 3] = d.xmat[root_body].reshape(3, 3), d.xpos[root_body]
+    T_root_world = np.linalg.inv(T_world_root)
+    for i, link in enumerate(hand.link_names):
+      bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, link)
+      T = np.eye(4)
+      T[:3, :3], T[:3, 3] = d.xmat[bid].reshape(3, 3), d.xpos[bid]
+      ref = T_root_world @ T
+      assert np.abs(np.asarray(fk[b, i, :3, 3]) - ref[:3, 3]).max() < 1e-6, (link, b)
+      assert rotation_error(np.asarray(fk[b, i, :3, :3]), ref[:3, :3]) < 1e-6, (link, b)
+
+
+def test_jit_equals_eager_and_batches(loaded):
+  _, hand = loaded
+  T, q = random_configs(hand, 4, seed=2)
+  eager = np.stack([np.asarray(forward_kinematics(hand, T[b], q[b])) for b in range(4)])
+  jitted = np.asarray(jax.jit(jax.vmap(forward_kinematics, in_axes=(None, 0, 0)))(hand, T, q))
+  np.testing.assert_allclose(jitted, eager, atol=1e-12)
+
+
+def test_jacobian_matches_finite_differences(loaded):
+  _, hand = loaded
+  T, q = random_configs(hand, 1, seed=4)
+  lo, hi = hand.lower + 1e-3, hand.upper - 1e-3
+  q0 = jnp.asarray(np.clip(np.asarray(q[0]), lo, hi))
+
+  def positions(q):
+    return forward_kinematics(hand, T[0], q)[:, :3, 3]
+
+  J = np.asarray(jax.jacfwd(positions)(q0))
+  Jr = np.asarray(jax.jacrev(positions)(q0))
+  eps = 1e-6
+  fd = np.stack([(np.asarray(positions(q0.at[k].add(eps))) - np.asarray(positions(q0.at[k].add(-eps))))
+                 / (2 * eps) for k in range(hand.num_joints)], axis=-1)
+  np.testing.assert_allclose(J, fd, atol=1e-6)
+  np.testing.assert_allclose(Jr, J, atol=1e-10)
+
+
+def test_mimic_joints_follow_source():
+  desc, _, _ = load_description(str(DATA / "mimic_prismatic.urdf"))
+  hand = build_hand(desc)
+  assert hand.joint_names == ("j1", "j3")  # j2 mimics j1 and is not actuated
+  vals = all_joint_values(desc, hand, jnp.array([0.4, 0.01]))
+  assert vals["j2"] == pytest.approx(0.7 * 0.4 + 0.1)
+  mj, _, _ = load_description(str(DATA / "anchored.xml"))
+  hand = build_hand(mj)
+  assert hand.joint_names == ("a1", "slide")
+  vals = all_joint_values(mj, hand, jnp.array([0.5, 0.01]))
+  assert vals["a2"] == pytest.approx(0.1 + 0.8 * 0.5)
