@@ -286,7 +286,8 @@ def _check_joint_types(tree: ET.Element, source: str) -> None:
 
 def _io_text(text: str):
   import io
-  return io.StringIO(text)
+  # Bytes, not str: lxml refuses str input that carries an XML encoding declaration.
+  return io.BytesIO(text.encode("utf-8"))
 
 
 def _link_geometry(link, capsules, urdf_dir: Path, source: str) -> tuple[Geometry, ...]:

@@ -113,3 +113,40 @@ def load_hand(name_or_path: str | Path, *, max_links: int = 25) -> HandModel:
   desc, rest, T_root_palm = load_description(name_or_path)
   hand = build_hand(desc, rest=rest, T_root_palm=T_root_palm)
   return dataclasses.replace(hand, features=link_features(desc, hand, max_links=max_links))
+
+
+# Palm frames and rest poses measured from each description (fingers' direction, palm normal and
+# palm-face centre in the palm link's own axes); see docs/HANDS.md.
+_register(
+    LibraryHand("allegro", "allegro", 4, "base_link", "base_link", (0.0113, 0.0, -0.047),
+                (0, 0, 1), (1, 0, 0), (("joint_12.0", 0.28),),
+                "nothing: the empty `palm` and `wrist` frames below the base stay as frames",
+                "BSD-2-Clause"),
+    LibraryHand("allegro_left", "allegro_left", 4, "base_link", "base_link", (0.0113, 0.0, -0.047),
+                (0, 0, 1), (1, 0, 0), (("joint_12.0", 0.28),), "as allegro", "BSD-2-Clause"),
+    LibraryHand("allegro_mjcf", "allegro_mjcf", 4, "palm", "palm", (0.0113, 0.0, -0.048),
+                (0, 0, 1), (1, 0, 0), (("thj0", 0.28),), "the root's free joint (the wrist floats anyway)",
+                "BSD-2-Clause"),
+    LibraryHand("ability", "ability", 5, "thumb_base", "thumb_base", (-0.020, 0.0085, -0.020),
+                (0, 0, -1), (0, 1, 0), (), "the empty `base_link` and the wrist adapter `base` above the palm",
+                "Apache-2.0"),
+    LibraryHand("inspire", "inspire", 5, "right_hand_hand_base_link", "right_hand_hand_base_link",
+                (0.0, 0.050, 0.0173), (0, 1, 0), (0, 0, 1), (),
+                "the wrist mount and wrist link with their two wrist joints", "CC-BY-NC-SA-4.0"),
+    LibraryHand("dclaw", "dclaw", 3, "base_link", "base_link", (0.002, 0.0, 0.0), (0, 0, 1),
+                (1, 0, 0), (), "the empty `base` above the mount plate (approach = +x of the plate)",
+                "Apache-2.0"),
+    LibraryHand("barrett", "barrett", 3, "base_link", "base_link", (0.0, 0.0, 0.079), (0, 1, 0),
+                (0, 0, 1), (), "nothing (x points toward fingers 1 and 2, z is the approach)",
+                "BSD-2-Clause"),
+    LibraryHand("schunk_svh", "schunk_svh", 5, "right_hand_e1", "right_hand_e1", (0.0, 0.0225, 0.055),
+                (0, 0, 1), (0, 1, 0), (), "the empty `base_link` and the mount cylinder `right_hand_base_link`",
+                "GPL-3.0 (fetched at use, never redistributed)"),
+    LibraryHand("shadow", "shadow", 5, "palm", "palm", (0.0, -0.011, 0.050), (0, 0, 1), (0, -1, 0), (),
+                "the forearm and wrist links with the two wrist joints", "Apache-2.0"),
+    LibraryHand("shadow_mjcf", "shadow_mjcf", 5, "rh_palm", "rh_palm", (0.0, -0.012, 0.050), (0, 0, 1),
+                (0, -1, 0), (), "forearm, wrist, WRJ1-2 and the free joint; J1/J2 tendon couplings "
+                "are not read (they are tendons, not joint equalities)", "Apache-2.0"),
+    LibraryHand("leap", "leap", 4, "palm", "palm", (-0.05, -0.02, -0.035), (1, 0, 0), (0, 0, -1), (),
+                "the root's free joint", "MIT"),
+)

@@ -52,6 +52,16 @@ class HandModel:
   def num_joints(self) -> int:
     return len(self.joint_names)
 
+  def ancestors(self) -> np.ndarray:
+    """(L,L) bool, [k, i] True when link k is link i or one of its ancestors."""
+    A = np.eye(self.num_links, dtype=bool)
+    for i in range(self.num_links):
+      k = self.parent[i]
+      while k >= 0:
+        A[k, i] = True
+        k = self.parent[k]
+    return A
+
 
 jax.tree_util.register_dataclass(
     HandModel,
@@ -139,18 +149,26 @@ def check_inputs(hand: HandModel, T_world_root, q) -> None:
 
 def forward_kinematics(hand: HandModel, T_world_root, q):
   """(4,4), (J,) -> (L,4,4) T_world_link for every link in `hand.link_names`. Single sample."""
+  return link_and_joint_frames(hand, T_world_root, q)[0]
+
+
+def link_and_joint_frames(hand: HandModel, T_world_root, q):
+  """(4,4), (J,) -> (L,4,4) T_world_link and (L,4,4) T_world_joint (the frame each link's joint
+  moves about, before its motion; the root's is its own frame). IK's Jacobian needs the second."""
   check_inputs(hand, T_world_root, q)
   q = jnp.asarray(q)
   dtype = jnp.result_type(q.dtype, jnp.asarray(T_world_root).dtype)
   q, T_world_root = q.astype(dtype), jnp.asarray(T_world_root, dtype)
   values = joint_values(hand, q)
   origin, post, axis = (jnp.asarray(a, dtype) for a in (hand.origin, hand.post, hand.axis))
-  T = [T_world_root]
+  T, T_joint = [T_world_root], [T_world_root]
   for i in range(1, hand.num_links):
-    T_parent_link = origin[i]
+    T_world_joint = T[hand.parent[i]] @ origin[i]
+    T_world_link = T_world_joint
     if hand.kind[i] != FIXED:
-      T_parent_link = T_parent_link @ _motion(hand.kind[i], axis[i], values[i])
+      T_world_link = T_world_link @ _motion(hand.kind[i], axis[i], values[i])
     if hand.has_post[i]:
-      T_parent_link = T_parent_link @ post[i]
-    T.append(T[hand.parent[i]] @ T_parent_link)
-  return jnp.stack(T)
+      T_world_link = T_world_link @ post[i]
+    T.append(T_world_link)
+    T_joint.append(T_world_joint)
+  return jnp.stack(T), jnp.stack(T_joint)

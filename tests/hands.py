@@ -1,0 +1,27 @@
+"""Hands the tests run on, and random configurations of them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import trojax
+
+DATA = Path(__file__).parent / "data"
+PROCEDURAL = [f"procedural:{s}" for s in range(20)]
+FILES = [str(DATA / "mimic_prismatic.urdf"), str(DATA / "anchored.xml")]
+LIBRARY = trojax.list_hands()
+ALL = PROCEDURAL + FILES + LIBRARY
+
+
+def random_configs(hand, n: int, seed: int = 0, dtype=jnp.float64):
+  """(n,4,4) wrist poses (any rotation, ~0.3 m translations) and (n,J) joints uniform in limits."""
+  rng = np.random.default_rng(seed)
+  q = rng.uniform(hand.lower, hand.upper, size=(n, hand.num_joints))
+  rot = jax.vmap(trojax.se3.exp_so3)(jnp.asarray(rng.normal(size=(n, 3))))
+  T = np.tile(np.eye(4), (n, 1, 1))
+  T[:, :3, :3], T[:, :3, 3] = np.asarray(rot), rng.normal(scale=0.3, size=(n, 3))
+  return jnp.asarray(T, dtype), jnp.asarray(q, dtype)

@@ -1,0 +1,138 @@
+"""Retargeting: exact targets are recovered, noisy ones match a float64 scipy reference."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.optimize
+from scipy.spatial.transform import Rotation
+
+import trojax
+from trojax import ik
+from trojax.hand.library import load_description
+from trojax.hand.model import build_hand, forward_kinematics
+
+from hands import ALL, PROCEDURAL, random_configs
+
+B = 256
+
+
+def hand_of(name):
+  desc, rest, T_root_palm = load_description(name)
+  return build_hand(desc, rest=rest, T_root_palm=T_root_palm)
+
+
+def targets(hand, n, seed, dtype=jnp.float32):
+  T, q = random_configs(hand, n, seed, dtype)
+  return jax.vmap(forward_kinematics, in_axes=(None, 0, 0))(hand, T, q)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_recovers_exact_targets(name):
+  hand = hand_of(name)
+  tgt = targets(hand, B, seed=0)
+  mask = jnp.ones(hand.num_links, bool)
+  res = jax.jit(lambda t, k: ik.retarget_batch(hand, t, mask, key=k))(tgt, jax.random.key(0))
+  err = np.asarray(res.position_error)
+  assert (err < 1e-3).mean() >= 0.99, f"{name}: {np.sort(err)[-5:]}"
+  q = np.asarray(res.q)
+  assert np.all(q >= hand.lower - 1e-6) and np.all(q <= hand.upper + 1e-6)
+  # The reported error is the FK error of the returned solution (independent recomputation).
+  fk = jax.vmap(forward_kinematics, in_axes=(None, 0, 0))(hand, res.T_world_root, res.q)
+  recomputed = np.linalg.norm(np.asarray(fk[:, :, :3, 3] - tgt[:, :, :3, 3]), axis=-1).mean(-1)
+  np.testing.assert_allclose(recomputed, err, atol=1e-6)
+
+
+class ScipyReference:
+  """float64 bounded least squares over (rotvec, t, q) from several starts (scipy's TRF)."""
+
+  def __init__(self, hand):
+    self.hand = hand
+
+    def positions(x):
+      T = trojax.se3.make(trojax.se3.exp_so3(x[:3]), x[3:6])
+      return forward_kinematics(hand, T, x[6:])[:, :3, 3].reshape(-1)
+
+    # Compiled once per hand (float64: x64 is on in the tests); the exact Jacobian spares scipy
+    # its finite differences.
+    self.positions = jax.jit(positions)
+    self.jacobian = jax.jit(jax.jacfwd(positions))
+    self.lo = np.concatenate([np.full(6, -np.inf), hand.lower])
+    self.hi = np.concatenate([np.full(6, np.inf), hand.upper])
+
+  def best_error(self, target, starts) -> float:
+    p = np.asarray(target[:, :3, 3], np.float64).reshape(-1)
+    best = np.inf
+    for x0 in starts:
+      sol = scipy.optimize.least_squares(
+          lambda x: np.asarray(self.positions(jnp.asarray(x))) - p, np.clip(x0, self.lo, self.hi),
+          jac=lambda x: np.asarray(self.jacobian(jnp.asarray(x))), bounds=(self.lo, self.hi),
+          method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
+      best = min(best, float(np.linalg.norm(sol.fun.reshape(-1, 3), axis=1).mean()))
+    return best
+
+
+@pytest.mark.parametrize("name", PROCEDURAL[:3] + [ALL[-1]])
+def test_noisy_targets_match_float64_reference(name):
+  hand = hand_of(name)
+  rng = np.random.default_rng(5)
+  T, q = random_configs(hand, 6, seed=7)
+  clean = jax.vmap(forward_kinematics, in_axes=(None, 0, 0))(hand, T, q)
+  noisy = np.asarray(clean).copy()
+  noisy[:, :, :3, 3] += rng.normal(scale=0.005, size=noisy[:, :, :3, 3].shape)
+  mask = jnp.ones(hand.num_links, bool)
+  res = ik.retarget_batch(hand, jnp.asarray(noisy, jnp.float32), mask, key=jax.random.key(1))
+  reference = ScipyReference(hand)
+  for b in range(6):
+    starts = [np.concatenate([Rotation.from_matrix(np.asarray(T[b, :3, :3])).as_rotvec(),
+                              np.asarray(T[b, :3, 3]), np.asarray(q[b])])]
+    for k in range(7):
+      qk = rng.uniform(hand.lower, hand.upper)
+      starts.append(np.concatenate([starts[0][:3] + rng.normal(scale=0.3, size=3), starts[0][3:6], qk]))
+    ref = reference.best_error(noisy[b], starts)
+    assert float(res.position_error[b]) <= 1.10 * ref + 1e-5, (b, float(res.position_error[b]), ref)
+
+
+def test_more_seeds_never_worse_and_one_seed_works():
+  hand = hand_of("procedural:4")
+  tgt = targets(hand, 32, seed=3)
+  tgt = tgt.at[:, :, :3, 3].add(0.004)  # offset: the optimum is not exact, so seeds matter
+  mask = jnp.ones(hand.num_links, bool)
+  errs = {}
+  for s in (1, 2, 8, 16):
+    res = ik.retarget_batch(hand, tgt, mask, key=jax.random.key(9), num_seeds=s)
+    errs[s] = np.asarray(res.position_error)
+    assert res.per_seed_error.shape == (32, s)
+  for a, b in ((1, 2), (2, 8), (8, 16)):
+    assert np.all(errs[b] <= errs[a] + 1e-7)
+
+
+def test_mask_restricts_the_fit():
+  hand = hand_of("procedural:5")
+  tgt = np.asarray(targets(hand, 4, seed=1)).copy()
+  mask = np.zeros(hand.num_links, bool)
+  mask[: hand.num_links // 2] = True
+  tgt[:, ~mask] = np.nan  # unmasked targets are never read
+  res = ik.retarget_batch(hand, jnp.asarray(tgt), jnp.asarray(mask), key=jax.random.key(0))
+  assert np.all(np.isfinite(np.asarray(res.q))) and np.all(np.asarray(res.position_error) < 1e-3)
+
+
+def test_bad_inputs_raise():
+  hand = hand_of("procedural:1")
+  L = hand.num_links
+  good = targets(hand, 1, seed=0)[0]
+  key = jax.random.key(0)
+  with pytest.raises(trojax.TrojaxError, match="shape"):
+    ik.retarget(hand, good[:-1], jnp.ones(L - 1, bool), key=key)
+  with pytest.raises(trojax.TrojaxError, match="link_mask must have shape"):
+    ik.retarget(hand, good, jnp.ones(L + 1, bool), key=key)
+  with pytest.raises(trojax.TrojaxError, match="no link"):
+    ik.retarget(hand, good, jnp.zeros(L, bool), key=key)
+  with pytest.raises(trojax.TrojaxError, match="NaN"):
+    ik.retarget(hand, good.at[0, 0, 3].set(jnp.nan), jnp.ones(L, bool), key=key)
+  with pytest.raises(trojax.TrojaxError, match="num_seeds"):
+    ik.retarget(hand, good, jnp.ones(L, bool), key=key, num_seeds=0)
+  with pytest.raises(trojax.TrojaxError, match="NaN"):
+    ik.retarget_batch(hand, jnp.stack([good, good.at[1, 1, 3].set(jnp.nan)]), jnp.ones(L, bool), key=key)
