@@ -85,7 +85,8 @@ def _procedural(key: str):
     seed = int(key.split(":", 1)[1])
   except ValueError:
     raise TrojaxError(f"hand {key!r}: expected 'procedural:SEED' with an integer seed") from None
-  path = assets.cache_dir() / "procedural" / f"procedural_{seed}.urdf"
+  # The generator version is in the path: a changed generator must not serve stale hands.
+  path = assets.cache_dir() / "procedural" / f"v{procedural.GENERATOR_VERSION}" / f"procedural_{seed}.urdf"
   if not path.exists():
     procedural.write_procedural_hand(seed, path)
   return read_description(path), procedural.procedural_rest(seed), np.eye(4)
