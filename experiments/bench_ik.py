@@ -2,7 +2,7 @@
 
   python experiments/bench_ik.py [--hands allegro shadow] [--batches 1 64 1024 4096] [--scipy]
 
-Milliseconds per call of `retarget_batch` (B grasps x 8 seeds, 40 LM iterations, float32, jit)
+Milliseconds per call of `retarget_batch` (B grasps x 8 seeds, 20 LM iterations, float32, jit)
 on the default jax device, and the accuracy reached (median position error on exact targets).
 `--scipy` also times scipy.optimize.least_squares (TRF, float64, exact Jacobian from jax, one start
 per grasp) per grasp on the CPU and reports it scaled to the batch. Target on one H100: 1024 x 8
@@ -92,7 +92,7 @@ def main(argv=None) -> None:
   text = benchlib.table(["hand", "J", "grasps", "seeds", "trojax ms", "grasps/s", "compile s",
                          "median err mm", "scipy ms (1 start, CPU, x batch)"], rows)
   benchlib.record(f"IK retargeting ({benchlib.device_name()})", text +
-                  "\n\n40 LM iterations, float32, all seeds in one vmapped program; median of repeated calls.")
+                  "\n\n20 LM iterations, float32, all seeds in one vmapped program; median of repeated calls.")
 
 
 if __name__ == "__main__":

@@ -186,7 +186,7 @@ def check_inputs(hand: HandModel, T_world_link_target, link_mask, num_seeds: int
 
 
 def retarget(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds: int = 8,
-             iterations: int = 40, orientation_weight: float = 0.0) -> IKResult:
+             iterations: int = 20, orientation_weight: float = 0.0) -> IKResult:
   """(L,4,4) link targets, (L,) mask -> the best of `num_seeds` projected-LM solves."""
   check_inputs(hand, T_world_link_target, link_mask, num_seeds)
   target = jnp.asarray(T_world_link_target)
@@ -205,7 +205,7 @@ def retarget(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds:
 
 
 def retarget_batch(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds: int = 8,
-                   iterations: int = 40, orientation_weight: float = 0.0) -> IKResult:
+                   iterations: int = 20, orientation_weight: float = 0.0) -> IKResult:
   """(B,L,4,4) targets, (L,) or (B,L) mask -> IKResult with a leading batch axis B."""
   T_world_link_target = jnp.asarray(T_world_link_target)
   if T_world_link_target.ndim != 4:
