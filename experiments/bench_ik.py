@@ -36,10 +36,11 @@ def targets(hand, n: int, seed: int = 0):
   return jax.vmap(trojax.forward_kinematics, in_axes=(None, 0, 0))(hand, T, jnp.asarray(q))
 
 
-def trojax_ms(hand, batch: int, seeds: int):
+def trojax_ms(hand, batch: int, seeds: int, iterations: int):
   tgt = targets(hand, batch)
   mask = jnp.ones(hand.num_links, bool)
-  f = jax.jit(lambda t, k: ik.retarget_batch(hand, t, mask, key=k, num_seeds=seeds))
+  f = jax.jit(lambda t, k: ik.retarget_batch(hand, t, mask, key=k, num_seeds=seeds,
+                                                  iterations=iterations))
   t0 = time.perf_counter()
   res = f(tgt, jax.random.key(0))
   res.q.block_until_ready()
@@ -78,6 +79,7 @@ def main(argv=None) -> None:
   p.add_argument("--hands", nargs="+", default=["allegro", "shadow"])
   p.add_argument("--batches", nargs="+", type=int, default=[1, 64, 1024, 4096])
   p.add_argument("--seeds", type=int, default=8)
+  p.add_argument("--iterations", type=int, default=20, help="LM iterations per seed")
   p.add_argument("--scipy", action="store_true")
   args = p.parse_args(argv)
   rows = []
@@ -85,14 +87,14 @@ def main(argv=None) -> None:
     hand = trojax.load_hand(name)
     ref = scipy_ms_per_grasp(hand) if args.scipy else None
     for b in args.batches:
-      ms, compile_s, err = trojax_ms(hand, b, args.seeds)
+      ms, compile_s, err = trojax_ms(hand, b, args.seeds, args.iterations)
       rows.append([name, hand.num_joints, b, args.seeds, ms, 1e3 * b / ms, compile_s, err * 1e3,
                    "-" if ref is None else ref * b])
       print(rows[-1], flush=True)
   text = benchlib.table(["hand", "J", "grasps", "seeds", "trojax ms", "grasps/s", "compile s",
                          "median err mm", "scipy ms (1 start, CPU, x batch)"], rows)
   benchlib.record(f"IK retargeting ({benchlib.device_name()})", text +
-                  "\n\n20 LM iterations, float32, all seeds in one vmapped program; median of repeated calls.")
+                  f"\n\n{args.iterations} LM iterations, float32, all seeds in one vmapped program; median of repeated calls.")
 
 
 if __name__ == "__main__":

@@ -4,5 +4,7 @@ from trojax import se3
 from trojax.errors import TrojaxError
 from trojax.hand.library import list_hands, load_hand
 from trojax.hand.model import HandModel, forward_kinematics
+from trojax.sample import Grasps, sample
 
-__all__ = ["HandModel", "TrojaxError", "forward_kinematics", "list_hands", "load_hand", "se3"]
+__all__ = ["Grasps", "HandModel", "TrojaxError", "forward_kinematics", "list_hands", "load_hand", "sample",
+           "se3"]

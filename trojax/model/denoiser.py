@@ -1,0 +1,231 @@
+"""The Graph++ denoiser: graph attention with edge features over robot-link nodes (supplementary C).
+
+One layer = a scene block (link queries attend to the P + E object and environment nodes through
+OR / ER edge features) then a robot block (links attend to links through RR edge features), each a
+pre-norm transformer block with an FFN, as T(R,O) alternates OR- and RR-attention (REFERENCE §2).
+Edges enter attention as learned key and value offsets per edge (relative attention, Shaw et al.
+2018): for query l and node k, logit = q_l . (k_k + W_ek e_lk) / sqrt(d) and the message is
+v_k + W_ev e_lk. Time conditions every block by adaLN-zero (DiT, Peebles & Xie 2023): the
+sinusoidal time embedding's MLP gives per-block shift, scale and gate, the gates start at zero.
+Heads (Table 2's "output layer dims") map each link to its position noise (3) and rotation noise
+(6). Scene nodes do not depend on the noisy poses: they are projected once per call and shared
+across vmapped grasps.
+
+`edge_attention="factored"` evaluates the same function with the edge projections moved onto the
+queries ((W_ek^T q) . e and (sum_k a_lk e_lk) W_ev): per edge it costs H*E multiply-adds instead of
+2*E*D. "dense" forms the per-edge (G,K,H,d) offsets explicitly. Both share parameters; a test
+checks they agree.
+
+Padded links are masked as attention keys and their outputs are zeroed, so they change no real
+output. `footprint=False` drops F_pos and F_kin from the link input (the BPS-only ablation, D.2).
+Single graph; vmap at the edge.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from trojax.errors import TrojaxError
+from trojax.model import graph, nn
+from trojax.model.representation import REP_DIM
+
+NUM_POS, NUM_KIN = 7, 8
+
+
+@dataclasses.dataclass(frozen=True)
+class DenoiserConfig:
+  layers: int = 4  # Table 2 "Layers Num."; each layer is a scene block and a robot block
+  heads: int = 4  # Table 2 "Attn. Heads Num."
+  dim: int = 256  # Table 2 "Node Dim."
+  edge_dim: int = 256  # Table 2 "Edge Dim."
+  out_dims: tuple[int, ...] = (128, 64)  # Table 2 "Output Layer Dim.", per head (position, rotation)
+  mlp_ratio: float = 3.5  # FFN width / dim (not published; fixed for every preset)
+  link_embed_dim: int = 128  # link geometry embedding (REFERENCE §2)
+  token_dim: int = 64  # VQ-VAE token width
+  footprint: bool = True  # False: BPS-only link nodes (ablation of supplementary D.2)
+  dtype: str = "bfloat16"  # matmul inputs/outputs; norms, softmax and outputs stay float32
+  edge_attention: str = "factored"  # "factored" or "dense": same function, different cost
+  scan_layers: bool = True  # False unrolls the layer loop (slower compiles; XLA's cost analysis
+                            # counts a scan body once, an unrolled one per layer)
+
+  def __post_init__(self):
+    if self.dim % self.heads:
+      raise TrojaxError(f"dim {self.dim} is not a multiple of heads {self.heads}")
+    if self.edge_attention not in ("factored", "dense"):
+      raise TrojaxError(f"edge_attention must be 'factored' or 'dense', got {self.edge_attention!r}")
+
+  @property
+  def hidden(self) -> int:
+    return int(round(self.mlp_ratio * self.dim))
+
+  @property
+  def compute_dtype(self):
+    return jnp.dtype(self.dtype)
+
+
+def _link_in_dim(cfg: DenoiserConfig) -> int:
+  return REP_DIM + cfg.link_embed_dim + (NUM_POS + NUM_KIN if cfg.footprint else 0)
+
+
+def _block_init(key, cfg: DenoiserConfig) -> dict:
+  D, E = cfg.dim, cfg.edge_dim
+  ks = jax.random.split(key, 7)
+  return {"mod": nn.dense_init(ks[0], D, 6 * D, zero=True),
+          "q": nn.dense_init(ks[1], D, D), "k": nn.dense_init(ks[2], D, D),
+          "v": nn.dense_init(ks[3], D, D), "o": nn.dense_init(ks[4], D, D),
+          "ek": nn.dense_init(ks[5], E, D, bias=False), "ev": nn.dense_init(ks[6], E, D, bias=False),
+          "ffn": nn.mlp_init(jax.random.fold_in(key, 7), (D, cfg.hidden, D))}
+
+
+def _layer_init(key, cfg: DenoiserConfig) -> dict:
+  k1, k2 = jax.random.split(key)
+  return {"scene": _block_init(k1, cfg), "rr": _block_init(k2, cfg)}
+
+
+def init(key, cfg: DenoiserConfig) -> dict:
+  D, E = cfg.dim, cfg.edge_dim
+  ks = jax.random.split(key, 11)
+  node_in = 3 + 1 + cfg.token_dim
+  return {
+      "time": nn.mlp_init(ks[0], (D, D, D)),
+      "link_geom": nn.mlp_init(ks[1], (graph.LINK_GEOMETRY_DIM, cfg.link_embed_dim, cfg.link_embed_dim)),
+      "link_in": nn.dense_init(ks[2], _link_in_dim(cfg), D),
+      "obj_in": nn.dense_init(ks[3], node_in, D),
+      "env_in": nn.dense_init(ks[4], node_in, D),
+      "edge_rr": nn.mlp_init(ks[5], (graph.EDGE_DIM, E, E)),
+      "edge_or": nn.mlp_init(ks[6], (graph.EDGE_DIM, E, E)),
+      "edge_er": nn.mlp_init(ks[7], (graph.EDGE_DIM, E, E)),
+      # Stacked along a leading layer axis and run with lax.scan: one compiled layer body.
+      "layers": jax.vmap(lambda k: _layer_init(k, cfg))(jax.random.split(ks[8], cfg.layers)),
+      "final_mod": nn.dense_init(ks[9], D, 2 * D, zero=True),
+      "pos_head": nn.mlp_init(ks[10], (D,) + cfg.out_dims + (3,), zero_last=True),
+      "rot_head": nn.mlp_init(jax.random.fold_in(ks[10], 1), (D,) + cfg.out_dims + (6,), zero_last=True),
+  }
+
+
+def time_embedding(t, dim: int):
+  """Sinusoidal embedding of the (integer) timestep, (dim,) float32 (Vaswani et al. 2017)."""
+  half = dim // 2
+  freqs = jnp.exp(-math.log(10000.0) * jnp.arange(half, dtype=jnp.float32) / half)
+  args = jnp.asarray(t, jnp.float32) * freqs
+  return jnp.concatenate([jnp.cos(args), jnp.sin(args)])
+
+
+def edge_attention(cfg: DenoiserConfig, q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_ExD, wv_ExD, mask_K):
+  """Attention of G queries over K nodes with per-edge key/value offsets -> (G,H,d)."""
+  dt, H = cfg.compute_dtype, cfg.heads
+  E, d = e_GxKxE.shape[-1], q_GxHxd.shape[-1]
+  wk_ExHxd, wv_ExHxd = (w.astype(dt).reshape(E, H, d) for w in (wk_ExD, wv_ExD))
+  f32 = jnp.float32
+  if cfg.edge_attention == "dense":
+    ek_GxKxHxd = jnp.einsum("lke,ehd->lkhd", e_GxKxE, wk_ExHxd)
+    logits_GxKxH = jnp.einsum("lhd,lkhd->lkh", q_GxHxd, k_KxHxd[None] + ek_GxKxHxd,
+                              preferred_element_type=f32)
+  else:
+    qe_GxHxE = jnp.einsum("lhd,ehd->lhe", q_GxHxd, wk_ExHxd)
+    logits_GxKxH = (jnp.einsum("lhd,khd->lkh", q_GxHxd, k_KxHxd, preferred_element_type=f32) +
+                    jnp.einsum("lhe,lke->lkh", qe_GxHxE, e_GxKxE, preferred_element_type=f32))
+  logits_GxKxH = jnp.where(mask_K[None, :, None], logits_GxKxH / math.sqrt(d), -1e30)
+  a_GxKxH = jax.nn.softmax(logits_GxKxH, axis=1).astype(dt)
+  if cfg.edge_attention == "dense":
+    ev_GxKxHxd = jnp.einsum("lke,ehd->lkhd", e_GxKxE, wv_ExHxd)
+    return jnp.einsum("lkh,lkhd->lhd", a_GxKxH, v_KxHxd[None] + ev_GxKxHxd)
+  ebar_GxHxE = jnp.einsum("lkh,lke->lhe", a_GxKxH, e_GxKxE)
+  return (jnp.einsum("lkh,khd->lhd", a_GxKxH, v_KxHxd) +
+          jnp.einsum("lhe,ehd->lhd", ebar_GxHxE, wv_ExHxd))
+
+
+def _modulate(h_GxD, shift_D, scale_D):
+  return nn.layer_norm(h_GxD) * (1.0 + scale_D[None]) + shift_D[None]
+
+
+def block(p: dict, cfg: DenoiserConfig, h_GxD, c_D, src_KxD, e_GxKxE, mask_K):
+  """Pre-norm attention + FFN block with adaLN-zero; `src_KxD=None` is self-attention."""
+  dt, H = cfg.compute_dtype, cfg.heads
+  G, D = h_GxD.shape
+  sh1, sc1, g1, sh2, sc2, g2 = jnp.split(nn.dense(p["mod"], jax.nn.silu(c_D)), 6)
+  hn_GxD = _modulate(h_GxD, sh1, sc1)
+  src_KxD = hn_GxD if src_KxD is None else src_KxD
+  K = src_KxD.shape[0]
+  q = nn.dense(p["q"], hn_GxD, dt).reshape(G, H, D // H)
+  k = nn.dense(p["k"], src_KxD, dt).reshape(K, H, D // H)
+  v = nn.dense(p["v"], src_KxD, dt).reshape(K, H, D // H)
+  att_GxHxd = edge_attention(cfg, q, k, v, e_GxKxE, p["ek"]["w"], p["ev"]["w"], mask_K)
+  h_GxD = h_GxD + g1[None] * nn.dense(p["o"], att_GxHxd.reshape(G, D), dt).astype(jnp.float32)
+  ff_GxD = nn.mlp(p["ffn"], _modulate(h_GxD, sh2, sc2), dt)
+  return h_GxD + g2[None] * ff_GxD.astype(jnp.float32)
+
+
+def link_tokens(p: dict, cfg: DenoiserConfig, x_Gx9, links: graph.LinkInputs, scale):
+  dt = cfg.compute_dtype
+  geo = nn.mlp(p["link_geom"], graph.link_geometry(links, scale), dt, final_activation=True)
+  parts = [x_Gx9.astype(jnp.float32), geo.astype(jnp.float32)]
+  if cfg.footprint:
+    parts += [links.pos, links.kin]
+  return nn.dense(p["link_in"], jnp.concatenate(parts, axis=-1), dt).astype(jnp.float32)
+
+
+def scene_tokens(p: dict, cfg: DenoiserConfig, scene: graph.SceneNodes):
+  """(P+E, D) float32, layer-normed: the keys' and values' source in every scene block."""
+  dt = cfg.compute_dtype
+  node = lambda c, s, tok: jnp.concatenate([c, s[:, None], tok], axis=-1).astype(jnp.float32)
+  obj = nn.dense(p["obj_in"], node(scene.obj_centre, scene.obj_scale, scene.obj_token), dt)
+  env = nn.dense(p["env_in"], node(scene.env_centre, scene.env_scale, scene.env_token), dt)
+  return nn.layer_norm(jnp.concatenate([obj, env], axis=0))
+
+
+def edge_features(p: dict, cfg: DenoiserConfig, x_Gx9, scene: graph.SceneNodes):
+  """RR (G,G,E) and scene (G,P+E,E) edge features in the compute dtype."""
+  dt = cfg.compute_dtype
+  rr, orr, er = graph.edges(x_Gx9, scene)
+  e_scene = jnp.concatenate([nn.mlp(p["edge_or"], orr, dt), nn.mlp(p["edge_er"], er, dt)], axis=1)
+  return nn.mlp(p["edge_rr"], rr, dt), e_scene
+
+
+def apply(p: dict, cfg: DenoiserConfig, x_Gx9, t, links: graph.LinkInputs,
+          scene: graph.SceneNodes, scale):
+  """Noisy link vectors (G,9) at timestep t -> predicted noise (G,9) float32 (0 on padding).
+
+  `scale` is the object's scale s in metres (`representation.Frame.scale`).
+  """
+  c_D = nn.mlp(p["time"], time_embedding(t, cfg.dim))
+  h_GxD = link_tokens(p, cfg, x_Gx9, links, scale)
+  s_KxD = scene_tokens(p, cfg, scene)
+  e_rr, e_scene = edge_features(p, cfg, x_Gx9, scene)
+  all_K = jnp.ones((s_KxD.shape[0],), bool)
+
+  def layer(h, lp):
+    h = block(lp["scene"], cfg, h, c_D, s_KxD, e_scene, all_K)
+    return block(lp["rr"], cfg, h, c_D, None, e_rr, links.mask), None
+
+  h_GxD, _ = jax.lax.scan(layer, h_GxD, p["layers"], unroll=not cfg.scan_layers)
+  shift, sc = jnp.split(nn.dense(p["final_mod"], jax.nn.silu(c_D)), 2)
+  hn_GxD = _modulate(h_GxD, shift, sc)
+  eps = jnp.concatenate([nn.mlp(p["pos_head"], hn_GxD, cfg.compute_dtype),
+                         nn.mlp(p["rot_head"], hn_GxD, cfg.compute_dtype)], axis=-1)
+  return eps.astype(jnp.float32) * links.mask[:, None]
+
+
+def flops(cfg: DenoiserConfig, *, links: int = 25, scene_nodes: int = 50) -> int:
+  """Multiply-add FLOPs (2 per MAC) of one graph forward, counted from the shapes above."""
+  D, E, H, F, G, K = cfg.dim, cfg.edge_dim, cfg.heads, cfg.hidden, links, scene_nodes
+  mm = lambda m, *dims: 2 * m * sum(a * b for a, b in zip(dims[:-1], dims[1:]))
+  total = mm(1, D, D, D) + mm(G, graph.LINK_GEOMETRY_DIM, cfg.link_embed_dim, cfg.link_embed_dim)
+  total += mm(G, _link_in_dim(cfg), D) + mm(K, 3 + 1 + cfg.token_dim, D)
+  total += mm(G * G + G * K, graph.EDGE_DIM, E, E)
+
+  def attention(keys):
+    node = mm(G, D, D) * 2 + mm(keys, D, D) * 2 + mm(G, D, F, D) + mm(1, D, 6 * D)
+    if cfg.edge_attention == "dense":
+      edge = 2 * mm(G * keys, E, D) + 2 * 2 * G * keys * D
+    else:
+      edge = 2 * mm(G, E, D) + 2 * 2 * G * keys * D + 2 * 2 * G * keys * H * E
+    return node + edge
+
+  total += cfg.layers * (attention(K) + attention(G))
+  total += mm(1, D, 2 * D) + mm(G, D, *cfg.out_dims, 3) + mm(G, D, *cfg.out_dims, 6)
+  return int(total)
