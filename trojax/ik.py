@@ -114,10 +114,6 @@ def _solve_one(hand, state, target, mask, iterations: int, orientation_weight: f
   n = 6 + hand.num_joints
   dtype = state[1].dtype
 
-  def cost(s):
-    r = _residual(hand, *s, target, mask, orientation_weight)
-    return r @ r
-
   def linearise(s):
     if not orientation_weight:
       return _position_jacobian(hand, *s, target, mask)
@@ -127,18 +123,20 @@ def _solve_one(hand, state, target, mask, iterations: int, orientation_weight: f
     return r, J
 
   def step(carry, _):
-    s, lam = carry
-    r, J = linearise(s)
+    # The trial point is linearised once: if it is accepted its residual and Jacobian are the
+    # next step's, so each iteration costs one FK pass instead of two.
+    s, r, J, lam = carry
     JtJ = J.T @ J
     A = JtJ + lam * (jnp.diag(jnp.diag(JtJ)) + 1e-9 * jnp.eye(n, dtype=dtype))
-    delta = -jnp.linalg.solve(A, J.T @ r)
-    trial = _apply(hand, s, delta)
-    better = cost(trial) < r @ r
-    s = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), trial, s)
-    lam = jnp.where(better, lam / 3.0, lam * 4.0)
-    return (s, jnp.clip(lam, 1e-7, 1e7)), None
+    trial = _apply(hand, s, -jnp.linalg.solve(A, J.T @ r))
+    r_t, J_t = linearise(trial)
+    better = r_t @ r_t < r @ r
+    pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(better, x, y), a, b)
+    lam = jnp.clip(jnp.where(better, lam / 3.0, lam * 4.0), 1e-7, 1e7)
+    return (pick(trial, s), pick(r_t, r), pick(J_t, J), lam), None
 
-  (s, _), _ = jax.lax.scan(step, (state, jnp.asarray(1e-2, dtype)), None, length=iterations)
+  r0, J0 = linearise(state)
+  (s, _, _, _), _ = jax.lax.scan(step, (state, r0, J0, jnp.asarray(1e-2, dtype)), None, length=iterations)
   return s
 
 
