@@ -146,7 +146,7 @@ def main(argv=None) -> None:
   benchlib.record(f"Sampling ({benchlib.device_name()})", text +
                   f"\n\nHand {args.hand} ({int(hand.features.mask.sum())} graph links, J={hand.num_joints}); "
                   "untrained weights (speed does not depend on them); 20 DDIM steps, bf16 matmuls; "
-                  "IK 8 seeds x 40 LM iterations; medians after a warm-up call. FLOPs per graph in a batch, "
+                  "IK 8 seeds x 20 LM iterations (trojax.ik defaults); medians after a warm-up call. FLOPs per graph in a batch, "
                   "where the scene's share is computed once per scene (XLA, layer loop unrolled for counting)"
                   + ("; layer loop unrolled" if args.unroll else "; layer loop as lax.scan") + ".")
 
