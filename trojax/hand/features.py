@@ -16,6 +16,7 @@ The footprint (not published; our design) tells apart links of the same shape:
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -136,7 +137,7 @@ def link_features(desc: HandDescription, hand, *, max_links: int = 25, num_point
   fingers = _fingers(hand, T_palm_link)
   graph_set = {i for i, _ in graph}
   for g, (i, name) in enumerate(graph):
-    pts = surface_points(link_mesh(desc, name), num_points, seed + i)
+    pts = surface_points(link_mesh(desc, name), num_points, seed + _shape_seed(desc.geometry[name]))
     c = pts.mean(axis=0)
     r = float(np.linalg.norm(pts - c, axis=1).max())
     out["points"][g], out["centroid"][g], out["radius"][g] = pts, c, r
@@ -144,6 +145,18 @@ def link_features(desc: HandDescription, hand, *, max_links: int = 25, num_point
     out["pos"][g], out["kin"][g] = _footprint(hand, i, T_palm_link, fingers, graph_set)
     index[g], mask[g] = i, True
   return LinkFeatures(index, mask, **out)
+
+
+def _shape_seed(shapes) -> int:
+  """A seed from the shapes themselves, so links of identical geometry (Allegro's three long
+  fingers) get identical samples and identical BPS: what tells them apart must be the footprint."""
+  import zlib
+
+  key = [(g.kind, np.round(g.T_link_geom, 6).tolist(), np.round(g.size, 6).tolist(),
+          Path(g.mesh_path).name if g.mesh_path else None, np.round(g.scale, 6).tolist(),
+          None if g.vertices is None else (len(g.vertices), float(np.round(g.vertices.sum(), 6))))
+         for g in shapes]
+  return zlib.crc32(repr(key).encode()) % (2**31)
 
 
 def _chain_base(hand, i: int) -> int:
