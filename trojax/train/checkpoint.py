@@ -1,0 +1,246 @@
+"""Checkpoints: numpy .npz of every array plus a JSON manifest, written atomically.
+
+Layout: OUT/checkpoints/step_000001000/{arrays.npz, meta.json}. `arrays.npz` holds the training
+state by tree path ('params/denoiser/layers/scene/q/w', 'opt/mu/...', 'step', 'key', ...);
+`meta.json` the format version, step, training and model configs (full, so a checkpoint loads
+whatever the presets say later), the data position, the shape and dtype of every array and the
+SHA-256 of arrays.npz. A checkpoint is written under a temporary name and renamed into place
+(rename is atomic on POSIX), so a crash leaves either the old set or the new one; the last
+`keep` are kept. Reading checks the checksum, the manifest and every array against the
+expected tree, and any mismatch is a TrojaxError naming the file.
+
+`load_checkpoint(path)` (re-exported as `trojax.load_checkpoint`) takes a run folder, its
+`checkpoints/` folder (the latest) or one checkpoint and returns the `Params` that
+`trojax.sample` takes. `export` writes a parameters-only checkpoint, optionally bfloat16
+(stored as uint16 bit patterns, since .npz has no bfloat16), which loads back as float32: the
+small presets' files fit to ship.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from trojax.errors import TrojaxError
+from trojax.model.params import Params, shapes
+from trojax.model.presets import ModelConfig
+
+FORMAT, VERSION = "trojax-checkpoint", 1
+ARRAYS, META = "arrays.npz", "meta.json"
+_STEP_DIR = re.compile(r"^step_(\d+)$")
+
+
+# Trees <-> named arrays -----------------------------------------------------------------------
+
+def _part(k) -> str:
+  for attr in ("key", "name", "idx"):
+    if hasattr(k, attr):
+      return str(getattr(k, attr))
+  return str(k)
+
+
+def flatten(tree) -> dict[str, np.ndarray]:
+  leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+  return {"/".join(_part(k) for k in path): np.asarray(x) for path, x in leaves}
+
+
+def unflatten(template, arrays: dict[str, np.ndarray], where: str, *, prefix: str = ""):
+  """Fill `template`'s leaves (arrays or ShapeDtypeStructs) from `arrays[prefix + name]`,
+  checking names, shapes and dtypes."""
+  leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+  out, expected = [], set()
+  for path, leaf in leaves:
+    name = prefix + "/".join(_part(k) for k in path)
+    expected.add(name)
+    if name not in arrays:
+      raise TrojaxError(f"checkpoint {where}: array {name!r} is missing (written for another "
+                        f"model or stage?)")
+    a = arrays[name]
+    if tuple(a.shape) != tuple(leaf.shape) or np.dtype(a.dtype) != np.dtype(leaf.dtype):
+      raise TrojaxError(f"checkpoint {where}: array {name!r} is {a.dtype}{list(a.shape)}, expected "
+                        f"{np.dtype(leaf.dtype)}{list(leaf.shape)} (model config mismatch?)")
+    out.append(a)
+  extra = sorted(n for n in arrays if n.startswith(prefix) and n not in expected)
+  if extra:
+    raise TrojaxError(f"checkpoint {where}: unexpected arrays {extra[:5]} (written for another "
+                      f"model or stage?)")
+  return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _encode(a: np.ndarray) -> np.ndarray:
+  return a.view(np.uint16) if a.dtype.name == "bfloat16" else a
+
+
+def _decode(a: np.ndarray, dtype: str) -> np.ndarray:
+  if dtype == "bfloat16":
+    import ml_dtypes
+    return a.view(ml_dtypes.bfloat16)
+  return a
+
+
+# Writing --------------------------------------------------------------------------------------
+
+def _fsync_dir(path: Path) -> None:
+  try:
+    fd = os.open(path, os.O_RDONLY)
+  except OSError:
+    return
+  try:
+    os.fsync(fd)
+  except OSError:
+    pass
+  finally:
+    os.close(fd)
+
+
+def _write(path: Path, write) -> None:
+  with open(path, "wb") as f:
+    write(f)
+    f.flush()
+    os.fsync(f.fileno())
+
+
+def save(directory, arrays: dict[str, np.ndarray], meta: dict, *, keep: int) -> Path:
+  """Writes checkpoint `step_{meta['step']:09d}` in `directory` atomically; prunes to `keep`."""
+  directory = Path(directory)
+  directory.mkdir(parents=True, exist_ok=True)
+  name = f"step_{int(meta['step']):09d}"
+  tmp = directory / f".tmp-{name}-{os.getpid()}"
+  shutil.rmtree(tmp, ignore_errors=True)
+  tmp.mkdir()
+  encoded = {k: _encode(v) for k, v in arrays.items()}
+  _write(tmp / ARRAYS, lambda f: np.savez(f, **encoded))
+  digest = hashlib.sha256((tmp / ARRAYS).read_bytes()).hexdigest()
+  meta = {"format": FORMAT, "version": VERSION, **meta, "sha256": digest,
+          "arrays": {k: [list(v.shape), v.dtype.name] for k, v in arrays.items()}}
+  _write(tmp / META, lambda f: f.write(json.dumps(meta, indent=1).encode()))
+  final = directory / name
+  if final.exists():  # the same step again (a finished run resumed): swap, then drop the old one
+    old = directory / f".old-{name}-{os.getpid()}"
+    os.rename(final, old)
+    os.rename(tmp, final)
+    shutil.rmtree(old, ignore_errors=True)
+  else:
+    os.rename(tmp, final)
+  _fsync_dir(directory)
+  prune(directory, keep)
+  return final
+
+
+def checkpoints(directory) -> list[Path]:
+  """Complete checkpoints in `directory`, oldest first."""
+  directory = Path(directory)
+  if not directory.is_dir():
+    return []
+  found = [(int(m.group(1)), p) for p in directory.iterdir()
+           if (m := _STEP_DIR.match(p.name)) and (p / META).exists()]
+  return [p for _, p in sorted(found)]
+
+
+def prune(directory, keep: int) -> None:
+  for p in checkpoints(directory)[:-keep]:
+    shutil.rmtree(p, ignore_errors=True)
+  for p in Path(directory).glob(".tmp-*"):  # left by a crash in an earlier run
+    if not p.name.endswith(f"-{os.getpid()}"):
+      shutil.rmtree(p, ignore_errors=True)
+
+
+def latest(directory) -> Path | None:
+  found = checkpoints(directory)
+  return found[-1] if found else None
+
+
+# Reading --------------------------------------------------------------------------------------
+
+def resolve(path) -> Path:
+  """A run folder, a checkpoints folder (-> latest) or one checkpoint -> that checkpoint."""
+  path = Path(path)
+  if (path / META).exists():
+    return path
+  for d in (path, path / "checkpoints"):
+    if (found := latest(d)) is not None:
+      return found
+  if not path.exists():
+    raise TrojaxError(f"checkpoint {path}: no such file or folder")
+  raise TrojaxError(f"checkpoint {path}: neither a checkpoint (no {META}) nor a folder of them "
+                    f"(no step_* checkpoint in it or in its checkpoints/)")
+
+
+def read(path) -> tuple[Path, dict, dict[str, np.ndarray]]:
+  """-> (checkpoint folder, manifest, arrays), everything verified."""
+  ckpt = resolve(path)
+  try:
+    meta = json.loads((ckpt / META).read_text())
+  except (OSError, ValueError) as e:
+    raise TrojaxError(f"checkpoint {ckpt / META}: unreadable ({e}); the checkpoint is corrupted") from None
+  if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+    raise TrojaxError(f"checkpoint {ckpt / META}: not a trojax checkpoint manifest")
+  if meta.get("version") != VERSION:
+    raise TrojaxError(f"checkpoint {ckpt}: format version {meta.get('version')}, this trojax reads {VERSION}")
+  try:
+    blob = (ckpt / ARRAYS).read_bytes()
+  except OSError as e:
+    raise TrojaxError(f"checkpoint {ckpt / ARRAYS}: unreadable ({e})") from None
+  if hashlib.sha256(blob).hexdigest() != meta.get("sha256"):
+    raise TrojaxError(f"checkpoint {ckpt / ARRAYS}: checksum mismatch, the file is corrupted or "
+                      f"truncated; delete {ckpt} to fall back to the previous checkpoint")
+  try:
+    with np.load(ckpt / ARRAYS, allow_pickle=False) as z:
+      raw = {k: z[k] for k in z.files}
+  except Exception as e:  # zipfile / format errors despite a matching checksum
+    raise TrojaxError(f"checkpoint {ckpt / ARRAYS}: unreadable ({e})") from None
+  listed = meta.get("arrays", {})
+  if set(listed) != set(raw):
+    raise TrojaxError(f"checkpoint {ckpt}: arrays.npz and meta.json list different arrays")
+  arrays = {k: _decode(v, listed[k][1]) for k, v in raw.items()}
+  return ckpt, meta, arrays
+
+
+def model_config(meta: dict, where) -> ModelConfig:
+  from trojax.train.config import from_dict
+
+  if "model_config" not in meta:
+    raise TrojaxError(f"checkpoint {where}: manifest has no model_config")
+  return from_dict(ModelConfig, meta["model_config"])
+
+
+def params_from(meta: dict, arrays: dict, where, *, config: ModelConfig | None = None) -> Params:
+  """The float32 Params stored in a checkpoint (training or exported). `config` (default: the
+  checkpoint's own) must have the same parameter shapes; it may differ in static settings such
+  as the matmul dtype."""
+  cfg = model_config(meta, where) if config is None else config
+  f32 = {k: (v.astype(np.float32) if k.startswith("params/") and v.dtype.name == "bfloat16" else v)
+         for k, v in arrays.items()}
+  params = unflatten(shapes(cfg), f32, str(where), prefix="params/")
+  return jax.tree.map(jnp.asarray, params)
+
+
+def load_checkpoint(path) -> Params:
+  """A run folder, its checkpoints/ folder (the latest) or one checkpoint -> `Params` for
+  `trojax.sample`."""
+  ckpt, meta, arrays = read(path)
+  return params_from(meta, arrays, ckpt)
+
+
+def export(path, out, *, dtype: str = "bfloat16") -> Path:
+  """A parameters-only copy of a checkpoint (no optimiser state; cannot resume), in `dtype`.
+  -> the written checkpoint folder `out/step_N`."""
+  import ml_dtypes
+
+  if dtype not in ("bfloat16", "float32"):
+    raise TrojaxError(f"export dtype: expected 'bfloat16' or 'float32', got {dtype!r}")
+  ckpt, meta, arrays = read(path)
+  cast = ml_dtypes.bfloat16 if dtype == "bfloat16" else np.float32
+  params = {k: (v.astype(cast) if v.dtype.kind == "f" or v.dtype.name == "bfloat16" else v)
+            for k, v in arrays.items() if k.startswith("params/")}
+  keep = ("step", "stage", "model_config", "train_config")
+  return save(out, params, {**{k: meta[k] for k in keep if k in meta}, "kind": "params",
+                            "exported_from": str(ckpt)}, keep=1 << 30)

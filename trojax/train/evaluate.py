@@ -1,0 +1,92 @@
+"""The evaluation hook: every `eval.every` steps (and at the end) an evaluator scores the params.
+
+An evaluator is any callable `(params, step) -> {name: number}`; `EVALUATORS` maps
+`--eval.kind` names to factories `(TrainConfig) -> evaluator`, and `register` adds one. The
+issue asks for the MJX success rate and diversity of grasps sampled on held-out objects; that
+evaluator belongs with the simulated grasp check (issue 4) and is registered as "mjx" there.
+Until then "synthetic" samples grasps (`trojax.sample`) for held-out synthetic scenes and hands
+(procedural:1_000_000 + i, never trained on) and reports what can be measured without a
+simulator: finiteness, the IK error of the retargeted grasps, how near the hand comes to the
+object, and the spread of the wrist positions (a crude diversity).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from trojax.errors import TrojaxError
+from trojax.model.params import Params
+
+
+class Evaluator(Protocol):
+  def __call__(self, params: Params, step: int) -> dict[str, float]: ...
+
+
+EVALUATORS: dict[str, Callable] = {}
+
+
+def register(name: str, factory: Callable) -> None:
+  """`factory(train_config) -> evaluator`; selected with --eval.kind=name."""
+  EVALUATORS[name] = factory
+
+
+def make(cfg) -> Evaluator | None:
+  if cfg.eval.every <= 0:
+    return None
+  if cfg.eval.kind not in EVALUATORS:
+    hint = " (it arrives with the simulated grasp check, issue 4)" if cfg.eval.kind == "mjx" else ""
+    raise TrojaxError(f"eval.kind: no evaluator {cfg.eval.kind!r}{hint}; known: {', '.join(EVALUATORS)}")
+  return EVALUATORS[cfg.eval.kind](cfg)
+
+
+def _local(params: Params) -> Params:
+  """Replicated (possibly multi-host) params -> an uncommitted copy on the default device, as
+  `trojax.load_checkpoint` gives them, so evaluation and users share one compiled program."""
+  from trojax.train import shard
+
+  return jax.tree.map(jnp.asarray, shard.to_host(params))
+
+
+class SyntheticEvaluator:
+  """Held-out synthetic scenes; geometry only, no success rate (see the module docstring)."""
+
+  def __init__(self, cfg):
+    from trojax.train.synthetic import SyntheticSource
+
+    e = cfg.eval
+    data = dataclasses.replace(cfg.data, hands=e.hands, library_hands=())
+    source = SyntheticSource(data, global_batch=1, held_out=True)
+    self.scenes = [source.scene(j) for j in range(e.hands * e.scenes)]
+    self.grasps, self.ik_seeds = e.grasps, e.ik_seeds
+    self.key = jax.random.key(cfg.seed + 1)
+
+  def __call__(self, params: Params, step: int) -> dict[str, float]:
+    import trojax
+
+    params = _local(params)
+    finite, ik, near, spread = [], [], [], []
+    for i, (scene, hand) in enumerate(self.scenes):
+      g = trojax.sample(params, scene, hand, num_grasps=self.grasps, num_seeds=self.ik_seeds,
+                        key=jax.random.fold_in(self.key, i))
+      T = np.asarray(g.T_world_link)[:, np.asarray(g.target_mask)]  # (G,n,4,4) denoised targets
+      ok = np.all(np.isfinite(T), axis=(1, 2, 3)) & np.isfinite(np.asarray(g.ik_error))
+      finite.append(ok)
+      if ok.any():
+        ik.append(np.asarray(g.ik_error)[ok])
+        d = np.linalg.norm(T[ok][:, :, None, :3, 3] - scene.object_points[None, None], axis=-1)
+        near.append(d.min(axis=(1, 2)))  # nearest graph link to the object, per grasp
+        wrist = np.asarray(g.T_world_root)[ok][:, :3, 3]
+        spread.append(np.linalg.norm(wrist - wrist.mean(axis=0), axis=-1).mean())
+    cat = lambda xs: np.concatenate(xs) if xs else np.full(1, np.nan)
+    return {"finite": float(np.mean(np.concatenate(finite))),
+            "ik_error_mean": float(np.mean(cat(ik))), "ik_error_median": float(np.median(cat(ik))),
+            "nearest_link_m": float(np.mean(cat(near))),
+            "wrist_spread_m": float(np.mean(spread)) if spread else float("nan")}
+
+
+register("synthetic", SyntheticEvaluator)
