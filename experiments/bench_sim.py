@@ -1,0 +1,138 @@
+"""Grasp-check throughput: grasps checked per second by trojax.sim.check_grasps (MJX, JAX impl).
+
+  python experiments/bench_sim.py [--hands allegro shadow] [--batches 256 4096]
+                                  [--protocols force clutter] [--object pybullet_random/000]
+
+For each hand, protocol and batch: one compiled call (timed separately as "compile s") then the
+median of `--repeats` calls on the same batch; grasps/s = batch / median seconds; env-steps/s
+counts every simulated step of every grasp (1400 per grasp for "force", 400 for "clutter").
+Grasps: palms facing the object from random directions above the table, fingers closed until
+contact (trojax.sim.grasps.approach_grasps), `--distinct` of them tiled to fill the batch, so the
+contact load is that of real grasps; their success rate is printed but means nothing.
+Target on one H100: 10,000 grasps/s for the force protocol.
+
+Offline machines: hands and the object come from the trojax cache (set TROJAX_CACHE to a copy);
+an object that is not cached falls back to a procedural hull (said in the table), a hand that is
+not cached is skipped. On the CPU only small batches are practical (`--batches 4 16`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+# jax >= 0.10 on the CPU stalls vmapped MJX scans without this (STACK.md); harmless elsewhere.
+if "--xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA_FLAGS", ""):
+  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                             " --xla_cpu_enable_concurrency_optimized_scheduler=false").strip()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+import benchlib  # noqa: E402
+
+import trojax  # noqa: E402
+from trojax.errors import TrojaxError  # noqa: E402
+from trojax.scene import Scene, library_mesh, random_hull  # noqa: E402
+from trojax.sim import check as check_mod  # noqa: E402
+from trojax.sim.build import SimOptions  # noqa: E402
+from trojax.sim.grasps import approach_grasps  # noqa: E402
+
+STEPS = {"force": 1400, "clutter": 400}
+
+
+def target_object(name: str):
+  try:
+    return library_mesh(name), name
+  except TrojaxError as e:
+    print(f"object {name!r} unavailable ({e}); using a procedural 24-point hull", file=sys.stderr)
+    return random_hull(seed=0, extent=0.09), "procedural hull (seed 0, 9 cm)"
+
+
+def load(name: str):
+  from trojax.hand.library import load_description
+
+  try:
+    return trojax.load_hand(name), load_description(name)[0]
+  except TrojaxError as e:
+    print(f"hand {name!r} skipped: {e}", file=sys.stderr)
+    return None, None
+
+
+def bench_one(hand, desc, scene, protocol: str, batch: int, distinct: int, repeats: int, opt):
+  from trojax.sim.grasps import sim_link_points
+
+  T, q = approach_grasps(hand, scene, distinct, seed=0, standoff=0.005, from_above=True,
+                         link_points=sim_link_points(hand, desc))
+  idx = np.arange(batch) % distinct
+  T, q = T[idx], q[idx]
+
+  def run():
+    rep = check_mod.check_grasps(hand, scene, T, q, protocol=protocol, batch_size=batch,
+                                 options=opt, description=desc)
+    jax.block_until_ready(rep.success)
+    return rep
+
+  t0 = time.perf_counter()
+  rep = run()
+  first = time.perf_counter() - t0
+  times = []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    run()
+    times.append(time.perf_counter() - t0)
+  sec = float(np.median(times))
+  return sec, max(first - sec, 0.0), float(np.mean(np.asarray(rep.success))), rep.summary()
+
+
+def main(argv=None) -> None:
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--hands", nargs="+", default=["allegro", "shadow"])
+  p.add_argument("--batches", nargs="+", type=int, default=[256, 4096])
+  p.add_argument("--protocols", nargs="+", default=["force"], choices=["force", "clutter"])
+  p.add_argument("--object", default="pybullet_random/000")
+  p.add_argument("--distinct", type=int, default=32, help="distinct grasps tiled over the batch")
+  p.add_argument("--repeats", type=int, default=3)
+  p.add_argument("--max-contact-points", type=int, default=None)
+  p.add_argument("--max-geom-pairs", type=int, default=None)
+  p.add_argument("--object-hull-vertices", type=int, default=None)
+  p.add_argument("--cone", default="elliptic", choices=["elliptic", "pyramidal"],
+                 help="pyramidal: the fast variant (impratio 1), see trojax/sim/build.py")
+  p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
+  args = p.parse_args(argv)
+  opt = SimOptions(max_contact_points=args.max_contact_points, max_geom_pairs=args.max_geom_pairs,
+                   object_hull_vertices=args.object_hull_vertices, cone=args.cone,
+                   impratio=10.0 if args.cone == "elliptic" else 1.0)
+  mesh, object_name = target_object(args.object)
+  scene = Scene.tabletop(mesh, key=jax.random.key(0))
+  rows = []
+  for name in args.hands:
+    hand, desc = load(name)
+    if hand is None:
+      continue
+    for protocol in args.protocols:
+      for b in args.batches:
+        sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct,
+                                                  args.repeats, opt)
+        rows.append([name, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
+        print(rows[-1], summary, flush=True)
+  import mujoco
+
+  text = benchlib.table(["hand", "protocol", "grasps", "grasps/s", "env-steps/s", "s per call",
+                         "compile s", "success (hand-made)"], rows)
+  knobs = "".join(f", {k} {getattr(opt, k)}" for k in ("max_contact_points", "max_geom_pairs",
+                                                       "object_hull_vertices") if getattr(opt, k) is not None)
+  note = (f"\n\nMJX (JAX implementation), mujoco {mujoco.__version__}, float32, object {object_name} on a "
+          f"table ({scene.target.mass * 1e3:.0f} g); {args.distinct} distinct hand-made grasps tiled; "
+          f"Newton {opt.iterations}/{opt.ls_iterations} iterations, {opt.cone} cones (impratio "
+          f"{opt.impratio:g}), timestep {opt.timestep} s{knobs}; median of {args.repeats} calls after a "
+          f"compiling one.")
+  benchlib.record(f"Simulated grasp check ({benchlib.device_name()})", text + note, out=args.out)
+
+
+if __name__ == "__main__":
+  main()

@@ -1,0 +1,243 @@
+"""The MJX grasp check on a procedural hand wrapping a box (CPU, no download).
+
+Two compiled programs for the whole module (force and clutter, batch 4): every check call below
+uses batch_size=4, so grasps checked one by one reuse them.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+import trojax
+from trojax import assets
+from trojax.hand.library import load_description
+from trojax.scene import Scene, box, random_hull
+from trojax.sim import (REASONS, build_sim, check_grasps, closing_signs, diversity_pca, diversity_std,
+                        mjcf, protocol_targets, reference_check)
+from trojax.sim.build import fit_primitive
+from trojax.sim.check import (DISPLACED, NOT_LIFTED, PENETRATION_ENV, SUCCESS, MAX_PEN_ENV)
+from trojax.sim.grasps import close_until_contact, procedural_box_grasp
+
+HAND = "procedural:1"  # 3 fingers, capsules and boxes, one mimic joint
+B = 4
+
+
+@pytest.fixture(scope="module")
+def setup():
+  hand, desc = trojax.load_hand(HAND), load_description(HAND)[0]
+  mesh, T_obj, T_root = procedural_box_grasp(hand, desc)
+  single, table = Scene.single(mesh, T_obj), Scene.make(mesh, T_obj, env="table")
+  q = close_until_contact(hand, T_root, single)
+  away = T_root.copy()
+  away[:3, 3] -= 0.2 * (T_root @ hand.T_root_palm)[:3, 2]  # 20 cm back along the approach axis
+  sunk = T_root.copy()
+  sunk[2, 3] -= 0.015  # 1.5 cm down: the palm's lower edge goes 3.5 mm into the table
+  T = np.stack([T_root, T_root, away, sunk])
+  Q = np.stack([q, hand.rest, q, q])
+  return dict(hand=hand, desc=desc, single=single, table=table, T=T, q=Q)
+
+
+@pytest.fixture(scope="module")
+def force(setup):
+  return check_grasps(setup["hand"], setup["single"], setup["T"], setup["q"], protocol="force", batch_size=B)
+
+
+@pytest.fixture(scope="module")
+def clutter(setup):
+  return check_grasps(setup["hand"], setup["table"], setup["T"], setup["q"], protocol="clutter", batch_size=B)
+
+
+def test_grasp_closes_onto_the_box(setup):
+  hand, q = setup["hand"], setup["q"][0]
+  signs = closing_signs(hand)
+  limit = np.where(signs > 0, hand.upper, hand.lower)
+  stopped = {n.split("_")[0] for n, s, d in zip(hand.joint_names, signs, np.abs(q - limit)) if s and d > 1e-3}
+  assert len(stopped) >= 2  # at least two fingers stopped on the box before their limits
+
+
+def test_force_protocol(force):
+  r = np.asarray(force.reason)
+  assert r[0] == SUCCESS and bool(force.success[0])
+  assert float(force.displacement[0]) < 0.02 and int(force.contacts[0]) >= 2
+  assert r[1] == DISPLACED and r[2] == DISPLACED  # fingers open; hand 20 cm away
+  assert int(force.contacts[2]) == 0 and float(force.displacement[2]) > 0.2
+  assert np.all(np.asarray(force.penetration_env) == 0)  # no environment in this protocol
+  assert force.names == REASONS and force.displacement.dtype == np.float32
+
+
+def test_clutter_protocol(clutter):
+  r = np.asarray(clutter.reason)
+  assert r[0] == SUCCESS and float(clutter.displacement[0]) < 0.02
+  assert r[1] == NOT_LIFTED and r[2] == NOT_LIFTED
+  assert r[3] == PENETRATION_ENV and float(clutter.penetration_env[3]) > MAX_PEN_ENV
+  assert float(clutter.penetration_env[0]) <= MAX_PEN_ENV and float(clutter.penetration_object[0]) < 0.005
+  assert clutter.summary() == {"success": 1, "penetration_env": 1, "not_lifted": 2}
+
+
+def test_batch_equals_one_by_one_and_repeats(setup, force):
+  fields = ("success", "reason", "contacts", "displacement", "penetration_object")
+  for g in range(3):
+    one = check_grasps(setup["hand"], setup["single"], setup["T"][g:g + 1], setup["q"][g:g + 1],
+                       protocol="force", batch_size=B)
+    for f in fields:
+      np.testing.assert_allclose(np.asarray(getattr(one, f))[0], np.asarray(getattr(force, f))[g], atol=1e-6)
+  again = check_grasps(setup["hand"], setup["single"], setup["T"], setup["q"], protocol="force", batch_size=B)
+  for f in fields:
+    np.testing.assert_array_equal(np.asarray(getattr(again, f)), np.asarray(getattr(force, f)))
+
+
+def test_c_mujoco_reference_agrees(setup, force, clutter):
+  hand, desc, signs = setup["hand"], setup["desc"], closing_signs(setup["hand"])
+  for protocol, scene, report in (("force", setup["single"], force), ("clutter", setup["table"], clutter)):
+    sim = build_sim(hand, desc, scene, protocol)
+    for g in (0, 1):
+      ref = reference_check(sim, signs, setup["T"][g], setup["q"][g])
+      assert ref["reason"] == int(report.reason[g]), (protocol, g, ref)
+      assert ref["penetration_object"] == pytest.approx(float(report.penetration_object[g]), abs=1e-3)
+
+
+def test_mjcf_frames_match_forward_kinematics():
+  """MuJoCo's body poses from the generated MJCF equal trojax's FK (anchors, slides, mimic)."""
+  from pathlib import Path
+
+  data = Path(__file__).parent / "data"
+  for name in (HAND, str(data / "anchored.xml"), str(data / "mimic_prismatic.urdf")):
+    hand, desc = trojax.load_hand(name), load_description(name)[0]
+    sim = build_sim(hand, desc, Scene.single(box([0.02, 0.02, 0.02]), _far()), "force")
+    m, d = sim.model, mujoco.MjData(sim.model)
+    rng = np.random.default_rng(0)
+    q = rng.uniform(hand.lower, hand.upper)
+    T_root = _far()
+    T_root[:3, 3] = [0.1, -0.2, 0.3]
+    m.body_pos[sim.root_body] = T_root[:3, 3]
+    values = np.asarray(trojax.hand.model.joint_values(hand, q))
+    d.qpos[sim.hand_qpos] = values[sim.hand_links]
+    mujoco.mj_kinematics(m, d)
+    T = np.asarray(trojax.forward_kinematics(hand, T_root, q))
+    for i in sim.hand_links:
+      b = m.body(f"link{i}").id
+      np.testing.assert_allclose(d.xpos[b], T[i, :3, 3], atol=1e-9)
+      np.testing.assert_allclose(d.xmat[b].reshape(3, 3), T[i, :3, :3], atol=1e-9)
+
+
+def _far():
+  T = np.eye(4)
+  T[:3, 3] = [1.0, 1.0, 1.0]
+  return T
+
+
+def test_mjcf_pairs_equalities_and_actuators(setup):
+  hand, desc = setup["hand"], setup["desc"]
+  xml = mjcf(hand, desc, setup["table"], "clutter")
+  assert '<joint joint1="f2_j2" joint2="f2_j1"' in xml  # the mimic joint
+  sim = build_sim(hand, desc, setup["table"], "clutter")
+  m = sim.model
+  assert np.all(m.geom_contype == 0) and np.all(m.geom_conaffinity == 0)  # only explicit pairs
+  n_hand, n_env = len(sim.hand_geoms), len(sim.env_geoms)
+  assert m.npair == n_hand * len(sim.object_geoms) + (n_hand + 1 + len(sim.object_geoms)) * n_env
+  assert m.nu == hand.num_joints + 3 and len(sim.arm_geoms) == 1
+  assert m.opt.gravity[2] < 0 and build_sim(hand, desc, setup["single"], "force").model.opt.gravity[2] == 0
+
+
+def test_fitted_primitive_encloses_the_mesh():
+  from trojax.hand.description import Geometry
+  from trojax.hand.features import geometry_mesh
+
+  for seed in range(4):
+    m = random_hull(seed=seed, extent=0.05)
+    g = Geometry("mesh", np.eye(4), vertices=np.asarray(m.vertices), faces=np.asarray(m.faces))
+    fit = geometry_mesh(fit_primitive(g))
+    assert fit.volume >= m.volume * 0.95
+    # every mesh vertex inside the fitted shape's (convex) surface, within tessellation error
+    assert np.all(fit.convex_hull.nearest.signed_distance(np.asarray(m.vertices)) > -1.5e-3)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_procedural_closing_signs(seed):
+  hand = trojax.load_hand(f"procedural:{seed}")
+  signs = dict(zip(hand.joint_names, closing_signs(hand)))
+  for name, s in signs.items():
+    if "_j" in name:
+      assert s == 1, name  # flexion closes positively
+    else:
+      assert s == 0, name  # abduction moves sideways, opposition twists the straight thumb
+
+
+# Closing signs recorded per hand in docs/HANDS.md ("Closing:").
+_LIBRARY_SIGNS = {
+    "barrett": {"finger_1_med_joint": -1, "finger_2_med_joint": -1, "finger_3_med_joint": -1,
+                "finger_1_dist_joint": -1, "finger_3_dist_joint": -1, "finger_1_prox_joint": 0},
+    "dclaw": {"joint_f1_1": -1, "joint_f1_2": 1, "joint_f2_1": 1, "joint_f2_2": -1, "joint_f3_1": 1,
+              "joint_f3_2": 1, "joint_f1_0": 0},
+    "allegro": {"joint_1.0": 1, "joint_2.0": 1, "joint_3.0": 1, "joint_12.0": 1, "joint_0.0": 0, "joint_4.0": 0,
+                "joint_13.0": 0, "joint_14.0": 1},
+}
+
+
+@pytest.mark.parametrize("name", sorted(_LIBRARY_SIGNS))
+def test_library_closing_signs(name):
+  if not assets.is_cached(name):
+    pytest.skip(f"{name} not fetched")
+  hand = trojax.load_hand(name)
+  signs = dict(zip(hand.joint_names, closing_signs(hand)))
+  for joint, s in _LIBRARY_SIGNS[name].items():
+    assert signs[joint] == s, joint
+
+
+def test_protocol_targets():
+  hand = trojax.load_hand(HAND)
+  signs = closing_signs(hand)
+  q = 0.5 * (hand.lower + hand.upper)
+  start, target = protocol_targets(hand, q, signs)
+  up, down, still = signs > 0, signs < 0, signs == 0
+  np.testing.assert_allclose(start[up], q[up] + 0.25 * (hand.lower - q)[up])
+  np.testing.assert_allclose(target[up], q[up] + 0.15 * (hand.upper - q)[up])
+  np.testing.assert_allclose(start[down], q[down] + 0.25 * (hand.upper - q)[down])
+  np.testing.assert_allclose(start[still], q[still])
+  np.testing.assert_allclose(target[still], q[still])
+
+
+def test_bad_inputs_raise(setup):
+  hand, T, q, single = setup["hand"], setup["T"], setup["q"], setup["single"]
+  bad_q = q.copy()
+  bad_q[0, 3] = hand.upper[3] + 0.1
+  with pytest.raises(trojax.TrojaxError, match="outside its limits"):
+    check_grasps(hand, single, T, bad_q)
+  with pytest.raises(trojax.TrojaxError, match="T_world_root"):
+    check_grasps(hand, single, T[:, :3], q)
+  with pytest.raises(trojax.TrojaxError, match="q: expected shape"):
+    check_grasps(hand, single, T, q[:, :-1])
+  with pytest.raises(trojax.TrojaxError, match="q: expected shape"):
+    check_grasps(hand, single, T, q[:2])
+  skew = T.copy()
+  skew[0, :3, :3] *= 2
+  with pytest.raises(trojax.TrojaxError, match="rigid"):
+    check_grasps(hand, single, skew, q)
+  with pytest.raises(trojax.TrojaxError, match="points only"):
+    check_grasps(hand, Scene.from_points(single.object_points), T, q)
+  with pytest.raises(trojax.TrojaxError, match="needs an environment"):
+    check_grasps(hand, single, T, q, protocol="clutter")
+  with pytest.raises(trojax.TrojaxError, match="protocol"):
+    check_grasps(hand, single, T, q, protocol="lift")
+  with pytest.raises(trojax.TrojaxError, match="signs"):
+    check_grasps(hand, single, T, q, signs=np.full(hand.num_joints, 2))
+  with pytest.raises(trojax.TrojaxError, match="NaN"):
+    check_grasps(hand, single, T, np.where(np.eye(4, hand.num_joints) > 0, np.nan, q))
+
+
+def test_diversity_metrics():
+  rng = np.random.default_rng(0)
+  T = np.tile(np.eye(4), (50, 1, 1))
+  T[:, :3, 3] = rng.normal(size=(50, 3))
+  q = rng.normal(size=(50, 10))
+  x_std = np.mean(np.concatenate([T[:, :3, 3].std(0), np.zeros(3), q.std(0)]))
+  assert diversity_std(T, q) == pytest.approx(x_std)
+  ok = np.arange(50) < 10
+  assert diversity_std(T, q, ok) == pytest.approx(np.mean(np.concatenate(
+      [T[ok, :3, 3].std(0), np.zeros(3), q[ok].std(0)])))
+  assert 0 < diversity_pca(T, q) < 1
+  line = np.outer(np.linspace(0, 1, 20), np.ones(10))
+  assert diversity_pca(np.tile(np.eye(4), (20, 1, 1)), line) == pytest.approx(1.0)
+  assert np.isnan(diversity_std(T[:1], q[:1]))
