@@ -12,8 +12,8 @@ tokens, object-normalised link vectors), so a source only reads or generates geo
 
 A source (`BatchSource`) yields batches in a fixed order and reports a JSON-able position; a
 checkpoint stores the position after the last batch trained on and `restore` continues from it.
-`--data DIR` reads issue 5's dataset through `trojax.data.load(DIR, ...)`, which must return a
-BatchSource; until that module exists, `--data` is an error and training uses the synthetic
+`--data DIR` reads issue 5's dataset: `trojax.data.load(DIR).batches(...)` (trojax.data.source;
+example j of the stream a pure function of (data.seed, j)); without it training uses the synthetic
 geometric source (`trojax.train.synthetic`).
 """
 
@@ -55,14 +55,18 @@ def check_batch(batch: dict, rows: int) -> None:
 def open_source(cfg, *, global_batch: int, process_index: int = 0, process_count: int = 1) -> BatchSource:
   """The source a TrainConfig asks for: `data.dir` (issue 5's dataset) or the synthetic one."""
   if cfg.data.dir is not None:
+    from trojax import data as dataset
+    from trojax.scene.scene import NUM_ENV_POINTS, NUM_OBJECT_POINTS
+
+    if (cfg.data.object_points, cfg.data.env_points) != (NUM_OBJECT_POINTS, NUM_ENV_POINTS):
+      raise TrojaxError(f"--data {cfg.data.dir}: the dataset's clouds have {NUM_OBJECT_POINTS} "
+                        f"object and {NUM_ENV_POINTS} env points; data.object_points / "
+                        f"data.env_points ask for {cfg.data.object_points} / {cfg.data.env_points}")
     try:
-      from trojax import data as dataset  # issue 5
-    except ImportError:
-      raise TrojaxError(f"--data {cfg.data.dir}: reading a dataset needs trojax.data (the data "
-                        f"generation issue), which is not written yet; leave --data out to train "
-                        f"on the synthetic geometric source") from None
-    return dataset.load(cfg.data.dir, global_batch=global_batch, process_index=process_index,
-                        process_count=process_count)
+      return dataset.load(cfg.data.dir).batches(global_batch=global_batch, process_index=process_index,
+                                                process_count=process_count, seed=cfg.data.seed)
+    except TrojaxError as e:
+      raise TrojaxError(f"--data {cfg.data.dir}: {e}") from None
   from trojax.train.synthetic import SyntheticSource
   return SyntheticSource(cfg.data, global_batch=global_batch, process_index=process_index,
                          process_count=process_count)
