@@ -7,7 +7,6 @@ in-process test uses one config shape so they share one compilation (`step.compi
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import os
 import subprocess
@@ -105,12 +104,10 @@ def test_synthetic_source_is_deterministic_and_geometric():
   assert np.dot(T[:3, 2], to_centre / np.linalg.norm(to_centre)) > 0.999
 
 
-def test_data_dir_is_a_clear_error_until_the_dataset_exists(tmp_path):
-  if importlib.util.find_spec("trojax.data") is not None:
-    pytest.skip("trojax.data exists: --data is handled there")
-  with pytest.raises(trojax.TrojaxError, match="trojax.data"):
+def test_data_dir_without_a_dataset_is_a_clear_error(tmp_path):
+  with pytest.raises(trojax.TrojaxError, match="--data"):
     data.open_source(small(data=dataclasses.replace(small().data, dir=str(tmp_path))), global_batch=4)
-  assert cli_main(["--preset", "tiny", "--data", str(tmp_path), "--out", str(tmp_path / "o"),
+  assert cli_main(["--preset", "tiny", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "o"),
                    "--log.progress=false"]) == 2
 
 

@@ -118,7 +118,14 @@ TINY = ("box:0.06,0.05,0.07", "box:0.07,0.06,0.045", "sphere:0.032", "sphere:0.0
 
 
 def object_set(name: str) -> tuple[str, ...]:
-  """The ids of a named set, or a comma-separated list of ids passed through (validated)."""
+  """The ids of a named set, its first N as 'NAME[:N]' (e.g. 'gpu[:64]'), or ids separated by
+  ';' (ids themselves contain commas), validated."""
+  name = str(name)
+  if name.endswith("]") and "[:" in name:
+    base, _, n = name[:-1].partition("[:")
+    if not n.isdigit() or int(n) < 1:
+      raise TrojaxError(f"--objects {name!r}: expected NAME[:N] with N a positive integer")
+    return object_set(base)[:int(n)]
   sets = {
       "tiny": lambda: TINY,
       "primitives": lambda: _seeded_primitives(128, seed=0, kinds=GRASP_KINDS),
@@ -128,9 +135,9 @@ def object_set(name: str) -> tuple[str, ...]:
   }
   if name in sets:
     return sets[name]()
-  ids = tuple(s.strip() for s in str(name).split(",") if s.strip())
+  ids = tuple(s.strip() for s in name.split(";") if s.strip())
   if not ids:
-    raise TrojaxError(f"--objects {name!r}: expected one of {sorted(sets)} or comma-separated ids")
+    raise TrojaxError(f"--objects {name!r}: expected one of {sorted(sets)}, NAME[:N] or ';'-separated ids")
   for i in ids:
     parse(i)
   return ids

@@ -293,7 +293,8 @@ def _clean_temporaries(out_dir: Path) -> None:
 def run_units(out_dir, units, progress: bool = True) -> dict:
   """Run the units not yet finished in `out_dir`, one shard each; returns the manifest.
 
-  units: [(unit_name, fn)], fn() -> shard columns (schema v1) or None. See the module docstring
+  units: [(unit_name, fn)], fn() -> shard columns (schema v1) or None, or a tuple (columns or
+  None, info dict) whose info is stored in the unit's manifest entry. See the module docstring
   for resumption; an exception in a unit propagates after the finished units are recorded.
   """
   from tqdm import tqdm
@@ -311,13 +312,18 @@ def run_units(out_dir, units, progress: bool = True) -> dict:
     for i, ((name, fn), entry) in enumerate(zip(units, manifest["units"])):
       if entry["done"]:
         continue
-      columns = fn()
+      result = fn()
+      # fn may return (columns or None, info): a JSON-able, deterministic dict (e.g. per-stage
+      # counts) kept in the manifest entry, so a resumed run's summary still knows it.
+      columns, info = result if isinstance(result, tuple) else (result, None)
       if columns is None:
         entry.update(done=True, shard=None, rows=0, digest=None)
       else:
         shard = shard_name(i, name)
         head = write_shard(out_dir / shard, columns, {"unit": name})
         entry.update(done=True, shard=shard, rows=head["rows"], digest=head["digest"])
+      if info is not None:
+        entry["info"] = info
       _write_manifest(out_dir, manifest)
       bar.update(1)
   return manifest

@@ -332,8 +332,9 @@ def _joint_xml(hand: HandModel, i: int, name: str, actuated: bool, opt: SimOptio
           f'armature="{_f(opt.armature * scale)}"{rng}/>')
 
 
-def _arm_xml(hand: HandModel, desc: HandDescription, opt: SimOptions) -> str:
-  """The arm proxy capsule in the root frame, behind the palm along -palm normal."""
+def arm_capsule(hand: HandModel, desc: HandDescription, opt: SimOptions = SimOptions()):
+  """The arm proxy in the root frame: (p0 (3,), p1 (3,), radius), behind the palm along -palm
+  normal (p0 the end nearer the palm)."""
   from trojax.hand.features import link_mesh
 
   T = hand.T_root_palm
@@ -346,6 +347,12 @@ def _arm_xml(hand: HandModel, desc: HandDescription, opt: SimOptions) -> str:
   r = opt.arm_radius
   p0 = o - (back + 0.005 + r) * z_axis
   p1 = p0 - opt.arm_length * z_axis
+  return p0, p1, float(r)
+
+
+def _arm_xml(hand: HandModel, desc: HandDescription, opt: SimOptions) -> str:
+  """The arm proxy capsule geom (`arm_capsule`)."""
+  p0, p1, r = arm_capsule(hand, desc, opt)
   return f'<geom name="arm" type="capsule" size="{_f(r)}" fromto="{_f(*p0, *p1)}" density="0"/>'
 
 

@@ -1,7 +1,8 @@
 """python -m trojax.train --preset NAME [--data DIR] [--out DIR] [--resume [CKPT]] [--key.sub=value ...]
 
 Examples:
-  python -m trojax.train --preset tiny                          # CPU, synthetic data, minutes
+  python -m trojax.train --preset tiny                          # the main job: data, VQ-VAE, denoiser, MJX check (CPU, ~10 min)
+  python -m trojax.train --preset tiny --data DIR               # train on a dataset (trojax.data.generate)
   python -m trojax.train --preset tiny --stage vqvae --out runs/vq
   python -m trojax.train --preset tiny --init runs/vq --out runs/dm
   python -m trojax.train --preset 10M --out runs/10m --optim.lr=2e-4 --batch_per_device=32
@@ -22,8 +23,8 @@ def _parser(presets, stages) -> argparse.ArgumentParser:
                                      "--data.hands=32 --eval.every=500 --log.progress=false",
                               formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--preset", default="tiny", choices=presets, help="training preset (default tiny)")
-  p.add_argument("--data", metavar="DIR", help="dataset folder (issue 5's trojax.data; not written "
-                 "yet); default: synthetic geometric pre-training data")
+  p.add_argument("--data", metavar="DIR", help="dataset folder (python -m trojax.data.generate); "
+                 "default: tiny runs the main job (makes its own), other presets synthetic geometry")
   p.add_argument("--out", metavar="DIR", help="output folder (default runs/PRESET-STAGE)")
   p.add_argument("--stage", choices=stages, help="vqvae or diffusion (default diffusion)")
   p.add_argument("--steps", type=int, help="total steps")
@@ -50,6 +51,12 @@ def main(argv=None) -> int:
         cfg = config_lib.replace(cfg, name, getattr(args, flag))
     if args.print_config:
       print(json.dumps(config_lib.to_dict(cfg), indent=1))
+      return 0
+    if (args.preset == "tiny" and not rest and args.resume is False
+        and all(getattr(args, f) is None for f in ("data", "stage", "steps", "init"))):
+      from trojax.train import main_job
+
+      main_job.run(args.out or "runs/tiny")
       return 0
     out = args.out or f"runs/{args.preset}-{cfg.stage}"
     result = train(cfg, out, resume=args.resume)

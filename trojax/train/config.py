@@ -37,6 +37,8 @@ class DataConfig:
   env_points: int = 2048  # points on the environment (supplementary C)
   stand_off: tuple[float, float] = (0.0, 0.04)  # palm face beyond the object's extreme, metres
   prefetch: int = 2  # batches prepared ahead on a host thread (0: none)
+  held_out: tuple[str, ...] = ()  # dataset: target ids kept out of training (evaluated on)
+  held_out_fraction: float = 0.1  # dataset, when held_out is empty: Dataset.split's hash rule
 
 
 @dataclasses.dataclass(frozen=True)

@@ -63,13 +63,27 @@ def open_source(cfg, *, global_batch: int, process_index: int = 0, process_count
                         f"object and {NUM_ENV_POINTS} env points; data.object_points / "
                         f"data.env_points ask for {cfg.data.object_points} / {cfg.data.env_points}")
     try:
-      return dataset.load(cfg.data.dir).batches(global_batch=global_batch, process_index=process_index,
-                                                process_count=process_count, seed=cfg.data.seed)
+      train, _ = split(cfg)
+      return train.batches(global_batch=global_batch, process_index=process_index,
+                           process_count=process_count, seed=cfg.data.seed)
     except TrojaxError as e:
       raise TrojaxError(f"--data {cfg.data.dir}: {e}") from None
   from trojax.train.synthetic import SyntheticSource
   return SyntheticSource(cfg.data, global_batch=global_batch, process_index=process_index,
                          process_count=process_count)
+
+
+def split(cfg):
+  """(train, held_out) views of the dataset `cfg.data.dir` by target object (data.held_out ids,
+  else the hash rule with data.held_out_fraction); training never sees a held-out object."""
+  from trojax import data as dataset
+
+  ds = dataset.load(cfg.data.dir, partial=True)  # a generation still under way: its finished shards
+  train, held = ds.split(cfg.data.held_out or None, fraction=cfg.data.held_out_fraction)
+  if len(train) == 0:
+    raise TrojaxError(f"--data {cfg.data.dir}: every annotation is held out; lower "
+                      f"data.held_out_fraction or name fewer data.held_out objects")
+  return train, held
 
 
 class Prefetch:

@@ -90,3 +90,66 @@ class SyntheticEvaluator:
 
 
 register("synthetic", SyntheticEvaluator)
+
+
+class MJXEvaluator:
+  """Held-out objects of the dataset (`data.dir`): sample grasps, retarget, check in MJX.
+
+  Takes up to `eval.scenes` annotations of held-out target objects (trojax.train.data.split),
+  one per scene, rebuilds each scene, samples `eval.grasps` grasps with `trojax.sample` and runs
+  the clutter protocol (trojax.sim.check): success rate over all grasps, T(R,O)'s diversity
+  (trojax.sim.metrics.diversity_std) over the successful ones (NaN under two), and the failure
+  reasons. Each scene compiles its own simulation once; later evaluations reuse it.
+  """
+
+  def __init__(self, cfg):
+    from trojax.train.data import split
+
+    if cfg.data.dir is None:
+      raise TrojaxError("eval.kind=mjx: needs a dataset (--data DIR) to take held-out scenes from")
+    _, held = split(cfg)
+    if len(held) == 0:
+      raise TrojaxError(f"eval.kind=mjx: no held-out annotations in {cfg.data.dir}; set data.held_out "
+                        f"or data.held_out_fraction")
+    seen, picks = set(), []
+    for i in range(len(held)):
+      a = held[i]
+      if a.scene_id not in seen:
+        seen.add(a.scene_id)
+        picks.append(a)
+      if len(picks) >= cfg.eval.scenes:
+        break
+    self.items = [(a.scene(), a.hand_model(), a.target_id) for a in picks]
+    self.grasps, self.ik_seeds = cfg.eval.grasps, cfg.eval.ik_seeds
+    self.key = jax.random.key(cfg.seed + 2)
+
+  def __call__(self, params: Params, step: int) -> dict[str, float]:
+    import trojax
+    from trojax.sim.check import REASONS, check_grasps
+    from trojax.sim.metrics import diversity_std
+
+    params = _local(params)
+    succ, T_all, q_all, reasons = [], [], [], np.zeros(len(REASONS), int)
+    for i, (scene, hand, _) in enumerate(self.items):
+      g = trojax.sample(params, scene, hand, num_grasps=self.grasps, num_seeds=self.ik_seeds,
+                        key=jax.random.fold_in(self.key, i))
+      T, q = np.asarray(g.T_world_root, np.float64), np.asarray(g.q, np.float64)
+      ok = np.all(np.isfinite(T), axis=(1, 2)) & np.all(np.isfinite(q), axis=1)
+      s = np.zeros(len(T), bool)
+      if ok.any():
+        rep = check_grasps(hand, scene, T[ok], np.clip(q[ok], hand.lower, hand.upper), protocol="clutter")
+        s[ok] = np.asarray(rep.success)
+        reasons += np.bincount(np.asarray(rep.reason), minlength=len(REASONS))
+        T_all.append(T[ok][s[ok]])
+        q_all.append(q[ok][s[ok]])
+      succ.append(s)
+    s = np.concatenate(succ)
+    out = {"success_rate": float(s.mean()), "grasps": int(s.size)}
+    # Diversity over successes per hand (vectors of different hands do not mix): the mean.
+    div = [diversity_std(T, q) for T, q in zip(T_all, q_all) if len(T) >= 2]
+    out["diversity"] = float(np.mean(div)) if div else float("nan")
+    out.update({f"fail_{n}": int(c) for n, c in zip(REASONS, reasons) if n != "success" and c})
+    return out
+
+
+register("mjx", MJXEvaluator)

@@ -1,0 +1,185 @@
+"""Stage 1: reward terms (eqs. 1-2), the diversity bank, the MJX grasping env and a short PPO run."""
+
+import copy
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from trojax import load_hand
+from trojax.data import rewards
+from trojax.sim.check import float32
+
+HAND = "procedural:1"
+BOX = "box:0.06,0.05,0.07"
+
+
+# --------------------------------------------------------------------------- rewards
+
+
+def test_power_and_precision_rewards_equal_equations_1_and_2():
+  cfg = rewards.RewardConfig()
+  rng = np.random.default_rng(0)
+  for _ in range(20):
+    q, q0 = rng.uniform(-1, 1, 7), rng.uniform(-1, 1, 7)
+    d_prev, d, d_palm = rng.uniform(0, 0.1, 3)
+    timeout, succ = bool(rng.integers(2)), bool(rng.integers(2))
+    # Eq. (1) and (2) written out in float64 numpy.
+    r1 = (cfg.w_q * np.sqrt(np.sum((q - q0) ** 2)) + cfg.w_d * (d_prev - d) * (1 - timeout)
+          + cfg.w_s * succ)
+    r2 = r1 - cfg.w_p * np.clip((cfg.tau_p - d_palm) / cfg.tau_p, 0, 1)
+    args = (jnp.asarray(q), jnp.asarray(q0), jnp.asarray(d_prev), jnp.asarray(d), jnp.asarray(d_palm),
+            jnp.asarray(timeout), jnp.asarray(succ))
+    np.testing.assert_allclose(rewards.grasp_reward(cfg, False, *args), r1, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(rewards.grasp_reward(cfg, True, *args), r2, rtol=1e-12, atol=1e-12)
+
+
+def test_palm_penalty_is_zero_beyond_the_threshold_and_full_at_contact():
+  cfg = rewards.RewardConfig()
+  assert float(rewards.palm_penalty(cfg, jnp.asarray(cfg.tau_p * 1.5))) == 0.0
+  assert float(rewards.palm_penalty(cfg, jnp.asarray(0.0))) == pytest.approx(cfg.w_p)
+  assert float(rewards.palm_penalty(cfg, jnp.asarray(cfg.tau_p / 2))) == pytest.approx(cfg.w_p / 2)
+
+
+def test_link_distances_match_brute_force():
+  rng = np.random.default_rng(1)
+  pts, cloud = rng.normal(size=(4, 6, 3)), rng.normal(size=(50, 3))
+  ref = np.array([min(np.linalg.norm(p - c) for p in link for c in cloud) for link in pts])
+  np.testing.assert_allclose(rewards.link_distances(jnp.asarray(pts), jnp.asarray(cloud)), ref, rtol=1e-10)
+
+
+def test_diversity_bank_scores_novelty_and_rings():
+  cfg = rewards.RewardConfig(div_scale=0.5)
+  bank = rewards.bank_init(3, size=4)
+  f = jnp.array([1.0, 0.0, 0.0])
+  assert float(rewards.novelty(cfg, bank, f)) == 1.0  # empty bank: everything is new
+  bank = rewards.bank_add(bank, f[None], jnp.array([True]))
+  assert float(rewards.novelty(cfg, bank, f)) == 0.0  # the same grasp again earns nothing
+  assert float(rewards.novelty(cfg, bank, jnp.array([1.0, 0.25, 0.0]))) == pytest.approx(0.5)
+  # Six more rows into a ring of 4, two of them not kept: the last four kept rows remain.
+  rows = jnp.arange(18, dtype=jnp.float32).reshape(6, 3)
+  bank = rewards.bank_add(bank, rows, jnp.array([True, False, True, True, False, True]))
+  kept = {tuple(map(float, r)) for r, ok in zip(np.asarray(bank["features"]), np.asarray(bank["filled"])) if ok}
+  assert kept == {tuple(map(float, rows[i])) for i in (0, 2, 3, 5)}
+  assert int(bank["cursor"]) == 1
+
+
+# --------------------------------------------------------------------------- the environment
+
+
+@pytest.fixture(scope="module")
+def env():
+  from trojax.sim.grasp_env import GraspEnv
+
+  return GraspEnv(load_hand(HAND), (BOX, "sphere:0.032", "capsule:0.025,0.035"))
+
+
+@pytest.fixture(scope="module")
+def fns(env):
+  with float32():
+    return jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+
+
+def test_sizes_are_static_and_match_the_arrays(env, fns):
+  reset, _ = fns
+  with float32():
+    s = reset(jax.random.split(jax.random.PRNGKey(0), 4))
+  assert s.obs.shape == (4, env.observation_size)
+  assert env.action_size == 6 + env.hand.num_joints
+
+
+def test_per_environment_object_matches_a_natively_sized_model(env, fns):
+  """MJX with the object's size set per environment collides like C MuJoCo compiled with it:
+  after the fingers close on the object, the deepest hand-object contact agrees."""
+  from mujoco import mjx
+
+  from trojax.sim.check import _contact
+  from trojax.sim.grasp_env import GRASP_STEPS
+
+  reset, step = fns
+  n = 12
+  with float32():
+    s = reset(jax.random.split(jax.random.PRNGKey(3), n))
+    for _ in range(GRASP_STEPS):
+      s = step(s, jnp.zeros((n, env.action_size)).at[:, 6:].set(1.0))
+  compared = 0
+  for e in range(n):
+    o = int(s.info["object"][e])
+    with float32():
+      m_env = env._model(o)
+      d = jax.tree.map(lambda x: x[e], s.pipeline_state)
+      c = _contact(mjx.collision(m_env, d))
+      mjx_min = float(jnp.min(c.dist))
+    m = copy.copy(env.model)
+    kind, g = int(env.table["kind"][o]), env._obj_geoms
+    for k in range(3):
+      m.geom_pos[g[k]] = [0, 0, 0] if k == kind else [0, 0, 10.0 * k]
+    m.geom_size[g[kind]] = env.table["size"][o]
+    m.geom_rbound[g[kind]] = 10.0  # C MuJoCo's broadphase: never cull the pair
+    dd = mujoco.MjData(m)
+    dd.qpos[:] = np.asarray(d.qpos, np.float64)
+    mujoco.mj_forward(m, dd)
+    dists = [dd.contact[i].dist for i in range(dd.ncon)]
+    if dists and min(dists) < -1e-4:
+      compared += 1
+      # MJX's and C MuJoCo's box and capsule collision routines differ by a few tenths of a mm;
+      # a wrong size (the placeholder is 2 cm, the objects 2.5-3.5 cm) would be off by mm.
+      assert abs(min(dists) - mjx_min) < 6e-4, (e, min(dists), mjx_min)
+    np.testing.assert_allclose(np.asarray(m_env.body_mass)[env._obj_body], env.table["mass"][o], rtol=1e-6)
+  assert compared >= 3  # enough closed hands actually pressed on their objects
+
+
+def test_open_hand_drops_the_object_and_a_closing_hand_can_hold_it(env, fns):
+  reset, step = fns
+  n = 48
+  with float32():
+    s0 = reset(jax.random.split(jax.random.PRNGKey(1), n))
+    outs = {}
+    for name, finger in (("open", -1.0), ("close", 1.0)):
+      s = s0
+      for t in range(env.episode_length):
+        a = jnp.zeros((n, env.action_size)).at[:, 6:].set(finger)
+        s = step(s, a)
+        assert (np.asarray(s.done) == (t == env.episode_length - 1)).all()
+      outs[name] = s
+  # Fingers held open (the residual pulls the schedule back to the open start): nothing holds
+  # against the weight, every object slips out.
+  assert float(outs["open"].metrics["success"].sum()) == 0
+  assert (np.asarray(outs["open"].metrics["slip"]) > 0.02).all()
+  # Fingers pushed shut: some hold (how many depends on the approach), and a success means
+  # the object stayed in the hand and rose with it.
+  held = np.asarray(outs["close"].metrics["success"]) > 0.5
+  assert held.sum() >= 3
+  assert (np.asarray(outs["close"].metrics["slip"])[held] <= 0.02).all()
+  assert (np.asarray(outs["close"].metrics["rise"])[held] >= 0.02).all()
+
+
+# --------------------------------------------------------------------------- a short PPO run
+
+
+def test_short_ppo_run_improves_return_and_saves_valid_grasps():
+  """Ten iterations on a box: the mean return rises and every saved grasp is a rigid wrist pose
+  with q in the limits. (The force check of issue 4 does not yet hold these grasps: reopening
+  and reclosing the fingers without the grasping phase's soft fixture kicks the light object
+  away; see the issue notes.)"""
+  from trojax.data import ppo
+  from trojax.data.floating import FloatingConfig, floating_grasps
+
+  hand = load_hand(HAND)
+  cfg = FloatingConfig(iterations=10, seed=0,
+                       ppo=ppo.PPOConfig(num_envs=32, unroll_length=18, num_minibatches=4, update_epochs=4,
+                                         learning_rate=1e-3, entropy_coef=1e-3, discount=0.97))
+  g = floating_grasps(hand, (BOX,), "power", cfg, progress=False)
+  ret = np.array([h["episode_return"] for h in g.history])
+  assert np.isfinite(ret).all()
+  assert ret[-3:].mean() > ret[:3].mean() + 0.2, ret
+  assert len(g.q) >= 4
+  R = g.T_object_root[:, :3, :3]
+  np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
+  assert (g.q >= hand.lower - 1e-9).all() and (g.q <= hand.upper + 1e-9).all()
+  # The palm faces the object: the object's centre lies in front of the palm (+z of the palm).
+  palm = g.T_object_root @ np.asarray(hand.T_root_palm)
+  centre_in_palm = np.einsum("gji,gj->gi", palm[:, :3, :3], -palm[:, :3, 3])
+  assert (centre_in_palm[:, 2] > 0).mean() >= 0.75

@@ -1,0 +1,358 @@
+"""`python -m trojax.data.generate`: the three-stage grasp-data pipeline into a dataset folder.
+
+  python -m trojax.data.generate --preset tiny --out DIR            (CPU, a few minutes)
+  python -m trojax.data.generate --preset gpu --out DIR [--hand allegro,barrett] [--objects 'gpu[:64]']
+
+Stages (supplementary B.1) and where they live:
+  1. floating grasps: one PPO policy per (hand, object subset <= 128, grasp type),
+     trojax.data.floating on trojax.sim.grasp_env;
+  2. tabletop filtering: resting poses dropped in MJX, every floating grasp carried into them,
+     those through the table dropped, trojax.data.tabletop;
+  3. clutter: a table, shelf or box scene per group of grasps with 15-25 obstacles settled
+     outside the forbidden region, trojax.scene.clutter;
+then the difficulty terms (trojax.scene.difficulty) and one shard per (hand, object).
+
+Resumable: stage 1 writes `DIR/floating/<hand>-<type>-<subset>.npz` atomically and is skipped
+when that file exists; stages 2-3 run as trojax.data.shards units (one per hand and object), so
+after a kill the finished shards stay and the unfinished unit is redone. Every unit draws from a
+seed derived from (preset seed, unit name), so a resumed run writes the same dataset as an
+uninterrupted one. The closing summary (grasps per object and stage, yields, time) is printed
+and written to DIR/summary.json, the Fig. 2 histograms to DIR/difficulty.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from trojax.errors import TrojaxError
+
+GRASP_TYPES = ("power", "precision")
+KINDS = ("table", "shelf", "box")
+
+
+@dataclasses.dataclass(frozen=True)
+class GenerateConfig:
+  hands: tuple[str, ...]
+  objects: str  # a set name, NAME[:N] or ';'-separated ids (trojax.data.objects.object_set)
+  grasp_types: tuple[str, ...] = GRASP_TYPES
+  iterations: int = 12  # PPO iterations per policy
+  num_envs: int = 64
+  subset: int = 128  # objects per policy (supplementary B.1: at most 128)
+  resting_poses: int = 128  # drops per object (stage 2)
+  floating_per_object: int = 16  # floating grasps per object and type carried into stage 2
+  tabletop_per_object: int = 16  # stage-2 rows per object carried into stage 3
+  scene_group: int = 4  # stage-3 grasps sharing one environment and obstacle set (one MJX batch)
+  num_obstacles: int | None = None  # None: 15-25 drawn per scene group
+  obstacle_pool: str = "obstacles"
+  seed: int = 0
+
+
+PRESETS = {
+    # CPU: one procedural three-finger hand, six primitives, power grasps only (a second policy
+    # would compile a second program: minutes on two cores), 8 drops per object.
+    "tiny": GenerateConfig(hands=("procedural:1",), objects="tiny", grasp_types=("power",),
+                           iterations=12, num_envs=64, resting_poses=8, floating_per_object=8,
+                           tabletop_per_object=4, scene_group=4, num_obstacles=15,
+                           obstacle_pool="primitives"),
+    # GPU: four library hands, 128 primitives (5-10 cm), both grasp types.
+    "gpu": GenerateConfig(hands=("allegro", "barrett", "schunk_svh", "shadow"), objects="gpu",
+                          iterations=16, num_envs=512, resting_poses=128, floating_per_object=16,
+                          tabletop_per_object=16, scene_group=16),
+}
+
+
+def unit_seed(base: int, name: str) -> int:
+  """A 63-bit seed from (preset seed, unit name): stable across runs, machines and orders."""
+  h = hashlib.sha256(f"{base}:{name}".encode()).digest()
+  return int.from_bytes(h[:8], "little") >> 1
+
+
+def _safe(name: str) -> str:
+  return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+# --------------------------------------------------------------------------- stage 1
+
+
+def _floating_path(out: Path, hand: str, grasp_type: str, k: int) -> Path:
+  return out / "floating" / f"{_safe(hand)}-{grasp_type}-{k:03d}.npz"
+
+
+def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...], *, progress=True) -> dict:
+  """Floating grasps for every (type, subset) of one hand, cached on disk -> {type: [arrays]}."""
+  from trojax.data import ppo
+  from trojax.data.floating import FloatingConfig, floating_grasps
+  from trojax.hand.library import load_hand
+
+  hand = load_hand(hand_name)
+  results = {t: [] for t in cfg.grasp_types}
+  subsets = [ids[i:i + cfg.subset] for i in range(0, len(ids), cfg.subset)]
+  for t in cfg.grasp_types:
+    for k, sub in enumerate(subsets):
+      path = _floating_path(out, hand_name, t, k)
+      if not path.exists():
+        name = f"floating/{hand_name}/{t}/{k}"
+        fc = FloatingConfig(iterations=cfg.iterations, seed=unit_seed(cfg.seed, name) % (2**31),
+                            ppo=dataclasses.replace(FloatingConfig().ppo, num_envs=cfg.num_envs))
+        if progress:
+          print(f"stage 1: {hand_name} {t} grasps on {len(sub)} objects, {cfg.iterations} PPO iterations")
+        g = floating_grasps(hand, sub, t, fc, progress=progress)
+        steps = np.array([-1 if s is None else s for s in g.steps_to_half], np.int64)
+        curve = np.array([[h["episode_return"], float(np.sum(h["terminal_sum/success"])), h["episodes"]]
+                          for h in g.history], np.float64)
+        _save_npz(path, object_ids=np.array(sub), object_index=g.object_index, T_object_root=g.T_object_root,
+                  q=g.q, steps_to_half=steps, budget=np.int64(g.budget), success_rate=g.success_rate,
+                  curve=curve)
+      with np.load(path) as z:
+        results[t].append({k: z[k] for k in z.files})
+  return results
+
+
+def _save_npz(path: Path, **arrays) -> None:
+  path.parent.mkdir(parents=True, exist_ok=True)
+  tmp = path.with_name(f".{path.name}.tmp")
+  with open(tmp, "wb") as f:
+    np.savez(f, **arrays)
+    f.flush()
+    os.fsync(f.fileno())
+  os.replace(tmp, path)
+
+
+def _per_object(results: dict, ids: tuple[str, ...]) -> dict:
+  """{object id: {type: (T_object_root (G,4,4), q (G,J)), 'steps': {type: int|None}, 'budget'}}."""
+  out = {i: {"grasps": {}, "steps": {}, "budget": 0} for i in ids}
+  for t, parts in results.items():
+    for p in parts:
+      sub = [str(s) for s in p["object_ids"]]
+      for k, oid in enumerate(sub):
+        sel = p["object_index"] == k
+        out[oid]["grasps"][t] = (p["T_object_root"][sel], p["q"][sel])
+        s = int(p["steps_to_half"][k])
+        out[oid]["steps"][t] = None if s < 0 else s
+        out[oid]["budget"] = max(out[oid]["budget"], int(p["budget"]))
+  return out
+
+
+# --------------------------------------------------------------------------- stages 2-3
+
+
+def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: str):
+  """Stages 2-3 and difficulty for one (hand, object) -> (columns or None, stage counts)."""
+  from trojax.data import schema
+  from trojax.data.tabletop import resting_poses, tabletop_filter
+  from trojax.hand.library import load_hand
+  from trojax.scene.clutter import build_scenes
+  from trojax.scene.difficulty import scene_difficulty
+
+  hand = load_hand(hand_name)
+  rng = np.random.default_rng(unit_seed(cfg.seed, name))
+  counts = {"floating": 0, "tabletop_candidates": 0, "tabletop": 0, "clutter_tried": 0, "clutter": 0,
+            "obstacles_kept": 0}
+  T_or, qs, types = [], [], []
+  for t, (T, q) in sorted(floating["grasps"].items()):
+    counts["floating"] += len(T)
+    pick = rng.permutation(len(T))[:cfg.floating_per_object]
+    T_or.append(T[pick])
+    qs.append(q[pick])
+    types += [GRASP_TYPES.index(t)] * len(pick)
+  if not types:
+    return None, counts
+  T_or, qs, types = np.concatenate(T_or), np.concatenate(qs), np.asarray(types)
+  poses = resting_poses(oid, cfg.resting_poses, seed=int(rng.integers(2**31)))
+  tab = tabletop_filter(hand, T_or, qs, poses, seed=int(rng.integers(2**31)))
+  counts["tabletop_candidates"] = len(T_or) * len(poses)
+  counts["tabletop"] = len(tab)
+  if not len(tab):
+    return None, counts
+  pick = rng.permutation(len(tab))[:cfg.tabletop_per_object]
+  steps = (floating["steps"].get("power"), floating["steps"].get("precision"))
+  rows = []
+  for g0 in range(0, len(pick), cfg.scene_group):
+    grp = pick[g0:g0 + cfg.scene_group]
+    kind = KINDS[int(rng.integers(len(KINDS)))]
+    scenes = build_scenes(hand, oid, tab.T_world_object[grp], tab.T_world_root[grp], tab.q[grp], kind=kind,
+                          pool=cfg.obstacle_pool, num_obstacles=cfg.num_obstacles,
+                          seed=int(rng.integers(2**31)))
+    counts["clutter_tried"] += len(grp)
+    for j, cs in enumerate(scenes):
+      if cs is None:
+        continue
+      cloud_seed = int(rng.integers(2**31))
+      d = scene_difficulty(cs.scene(seed=cloud_seed), steps_to_half=steps, budget=floating["budget"])
+      counts["clutter"] += 1
+      counts["obstacles_kept"] += len(cs.obstacle_ids)
+      rows.append(dict(hand=hand_name, grasp_type=int(types[tab.grasp_index[grp[j]]]), target_id=oid,
+                       T_world_object=cs.T_world_object, scene_type=cs.env.kind, scene_dims=cs.env.dims,
+                       obstacles=list(zip(cs.obstacle_ids, cs.T_world_obstacles)),
+                       T_world_root=cs.T_world_root, q=np.clip(cs.q, hand.lower, hand.upper),
+                       D_obj=d["D_obj"], D_env_prox=d["D_env_prox"], D_env_enc=d["D_env_enc"],
+                       D_env=d["D_env"], D_avg=d["D_avg"], cloud_seed=cloud_seed,
+                       scene_id=unit_seed(cfg.seed, f"{name}/{g0}") % (2**62)))
+  return (schema.pack_rows(rows) if rows else None), counts
+
+
+# --------------------------------------------------------------------------- the run
+
+
+class OutOfTime(TrojaxError):
+  """The time budget ran out between units; what finished is on disk (resume to go on)."""
+
+
+def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float | None = None) -> dict:
+  """Run the pipeline into `out` (resuming what is there) -> the summary dict.
+
+  budget_s: start no unit after this many seconds; then raise OutOfTime (finished units kept,
+  the summary of what is done in DIR/summary.json)."""
+  from trojax.data.objects import object_set
+  from trojax.data.shards import read_manifest, run_units
+  from trojax.hand.library import load_hand
+
+  out = Path(out)
+  ids = object_set(cfg.objects)
+  for h in cfg.hands:
+    load_hand(h)  # a bad name fails before any work
+  bad = [t for t in cfg.grasp_types if t not in GRASP_TYPES]
+  if bad:
+    raise TrojaxError(f"grasp types {bad}: expected a subset of {GRASP_TYPES}")
+  t0 = time.perf_counter()
+  out.mkdir(parents=True, exist_ok=True)
+  _write_json(out / "config.json", dataclasses.asdict(cfg), check_same=True)
+  # Hand-major: a hand's policies train when its first unit runs, so a run cut short leaves
+  # whole hands done (and stage 1 of a finished hand is never redone: its files are kept).
+  per_hand, t_stage1 = {}, [0.0]
+
+  def floating(h):
+    if h not in per_hand:
+      ts = time.perf_counter()
+      per_hand[h] = _per_object(stage1(cfg, out, h, ids, progress=progress), ids)
+      t_stage1[0] += time.perf_counter() - ts
+    return per_hand[h]
+
+  def unit(h, oid, name):
+    if budget_s is not None and time.perf_counter() - t0 > budget_s:
+      raise OutOfTime(f"time budget of {budget_s:.0f} s reached before unit {name}")
+    return _unit(cfg, h, oid, floating(h)[oid], name)
+
+  units = [(f"{h}/{oid}", lambda h=h, oid=oid: unit(h, oid, f"{h}/{oid}")) for h in cfg.hands for oid in ids]
+  try:
+    run_units(out, units, progress=progress)
+  finally:
+    times = {"stage1_s": t_stage1[0], "stages23_s": time.perf_counter() - t0 - t_stage1[0]}
+    summary = _summary(cfg, out, read_manifest(out), per_hand, times)
+    _write_json(out / "summary.json", summary)
+    _histograms(out)
+  return summary
+
+
+def _write_json(path: Path, obj, *, check_same: bool = False) -> None:
+  text = json.dumps(obj, indent=1, sort_keys=True)
+  if check_same and path.exists() and path.read_text() != text:
+    raise TrojaxError(f"{path}: this folder was generated with another configuration; use a new "
+                      f"--out folder (or delete it) to change the preset, hands or objects")
+  tmp = path.with_name(f".{path.name}.tmp")
+  tmp.write_text(text)
+  os.replace(tmp, path)
+
+
+def _summary(cfg, out: Path, manifest: dict, per_hand: dict, times: dict) -> dict:
+  stages = {}
+  per_object = {}
+  for u in manifest["units"]:
+    info = u.get("info") or {}
+    for k, v in info.items():
+      stages[k] = stages.get(k, 0) + v
+    per_object[u["name"]] = {"floating": info.get("floating", 0), "tabletop": info.get("tabletop", 0),
+                             "clutter": u["rows"] or 0}
+  rows = sum(u["rows"] or 0 for u in manifest["units"])
+  finished = sum(bool(u["done"]) for u in manifest["units"])
+  yields = {
+      "tabletop (kept / grasps x poses)": stages.get("tabletop", 0) / max(stages.get("tabletop_candidates", 0), 1),
+      "clutter (scenes / grasps tried)": stages.get("clutter", 0) / max(stages.get("clutter_tried", 0), 1),
+  }
+  wall = sum(times.values())
+  return {"annotations": rows, "units_done": finished, "units": len(manifest["units"]), "stages": stages, "yields": yields, "per_unit": per_object,
+          "time_s": times, "annotations_per_hour": rows / max(wall, 1e-9) * 3600.0,
+          "hands": list(cfg.hands), "objects": cfg.objects}
+
+
+def _histograms(out: Path) -> None:
+  from trojax.data import load
+  from trojax.scene.difficulty import plot_histograms
+
+  try:
+    ds = load(out, partial=True)
+  except TrojaxError:
+    return
+  if len(ds):
+    c = ds.columns
+    try:
+      plot_histograms({k: np.asarray(c[k]) for k in ("D_obj", "D_env", "D_avg")}, out / "difficulty.png")
+    except ImportError as e:  # matplotlib is optional for the pipeline itself
+      print(f"difficulty histograms skipped: {e}")
+
+
+def _print_summary(s: dict) -> None:
+  print(f"\n{s['annotations']} annotations ({s['units_done']}/{s['units']} units); stage counts: " +
+        ", ".join(f"{k} {v}" for k, v in s["stages"].items()))
+  for k, v in s["yields"].items():
+    print(f"  yield {k}: {v:.1%}")
+  print("  per hand/object (floating -> tabletop -> clutter):")
+  for k, v in s["per_unit"].items():
+    print(f"    {k}: {v['floating']} -> {v['tabletop']} -> {v['clutter']}")
+  t = s["time_s"]
+  print(f"  time: stage 1 {t['stage1_s']:.0f} s, stages 2-3 {t['stages23_s']:.0f} s; "
+        f"{s['annotations_per_hour']:.0f} annotations/hour")
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser(prog="python -m trojax.data.generate", description=__doc__.split("\n")[0])
+  p.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
+  p.add_argument("--out", required=True, help="dataset folder (created; resumed when it exists)")
+  p.add_argument("--hand", help="comma-separated hand names (default: the preset's)")
+  p.add_argument("--objects", help="object set name, NAME[:N] (its first N) or ';'-separated ids "
+                 "(default: the preset's)")
+  p.add_argument("--seed", type=int, help="base seed (default: the preset's)")
+  p.add_argument("--iterations", type=int, help="PPO iterations per policy (default: the preset's)")
+  p.add_argument("--budget", type=float, help="seconds: start no unit after this (resume later)")
+  p.add_argument("--num-envs", type=int, help="PPO environments (default: the preset's)")
+  p.add_argument("--grasp-types", help="comma-separated subset of power,precision (default: the preset's)")
+  a = p.parse_args(argv)
+  cfg = PRESETS[a.preset]
+  over = {}
+  if a.hand:
+    over["hands"] = tuple(h.strip() for h in a.hand.split(",") if h.strip())
+  if a.objects:
+    over["objects"] = a.objects
+  if a.seed is not None:
+    over["seed"] = a.seed
+  if a.iterations is not None:
+    over["iterations"] = a.iterations
+  if a.num_envs is not None:
+    over["num_envs"] = a.num_envs
+  if a.grasp_types:
+    over["grasp_types"] = tuple(t.strip() for t in a.grasp_types.split(",") if t.strip())
+  cfg = dataclasses.replace(cfg, **over)
+  try:
+    _print_summary(generate(cfg, a.out, budget_s=a.budget))
+  except OutOfTime as e:
+    _print_summary(json.loads((Path(a.out) / "summary.json").read_text()))
+    print(f"stopped: {e}; run the same command again to resume", file=sys.stderr)
+    return 3
+  except TrojaxError as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 2
+  print(f"dataset: {a.out} (trojax.data.load), histograms: {Path(a.out) / 'difficulty.png'}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

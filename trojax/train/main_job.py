@@ -1,0 +1,66 @@
+"""The main job on the embedded default: `python -m trojax.train --preset tiny` (no --data).
+
+End to end on a CPU in minutes, every stage real and small:
+  1. data: trojax.data.generate's tiny preset into OUT/data (PPO floating grasps of procedural:1
+     on six primitives, tabletop filtering, cluttered scenes, difficulty);
+  2. the VQ-VAE patch encoder on the dataset's clouds (OUT/vqvae);
+  3. the tiny denoiser on the dataset's grasps, VQ-VAE frozen (OUT/diffusion);
+  4. grasps sampled (trojax.sample + IK) in held-out scenes of held-out objects (HELD_OUT, never
+     trained on), checked in MJX with the clutter protocol; success rate and diversity printed.
+A tiny run shows the pipeline working end to end and how fast each stage is on this machine; its
+success rate is whatever a few hundred steps on a few dozen grasps give (typically low). What a
+GPU run is for: the gpu data preset and the 10M model (README).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+HELD_OUT = ("sphere:0.038", "box:0.07,0.06,0.045")
+VQ_STEPS = 100
+DM_STEPS = 300
+
+
+def run(out, *, progress: bool = True) -> dict:
+  from trojax.data.generate import PRESETS, _print_summary, generate
+  from trojax.train import config as config_lib
+  from trojax.train.evaluate import MJXEvaluator
+  from trojax.train.loop import train
+
+  out = Path(out)
+  times = {}
+  t0 = time.perf_counter()
+  print(f"[1/4] dataset: the data pipeline's tiny preset -> {out / 'data'}")
+  summary = generate(PRESETS["tiny"], out / "data", progress=progress)
+  _print_summary(summary)
+  times["data_s"] = time.perf_counter() - t0
+  base = config_lib.preset("tiny")
+  data = dataclasses.replace(base.data, dir=str(out / "data"), held_out=HELD_OUT)
+  no_eval = dataclasses.replace(base.eval, every=0)
+  t0 = time.perf_counter()
+  print(f"[2/4] VQ-VAE patch encoder, {VQ_STEPS} steps -> {out / 'vqvae'}")
+  vq_cfg = dataclasses.replace(base, stage="vqvae", steps=VQ_STEPS, data=data, eval=no_eval)
+  vq = train(vq_cfg, out / "vqvae", resume=(out / "vqvae" / "checkpoints").exists())
+  times["vqvae_s"] = time.perf_counter() - t0
+  t0 = time.perf_counter()
+  print(f"[3/4] denoiser, {DM_STEPS} steps, VQ-VAE frozen -> {out / 'diffusion'}")
+  dm_cfg = dataclasses.replace(base, stage="diffusion", steps=DM_STEPS, data=data, eval=no_eval,
+                               init=str(vq.checkpoint))
+  dm = train(dm_cfg, out / "diffusion", resume=(out / "diffusion" / "checkpoints").exists())
+  times["diffusion_s"] = time.perf_counter() - t0
+  t0 = time.perf_counter()
+  ev_cfg = dataclasses.replace(dm_cfg, eval=dataclasses.replace(base.eval, kind="mjx", scenes=2, grasps=8))
+  print(f"[4/4] sampling {ev_cfg.eval.grasps} grasps in each of {ev_cfg.eval.scenes} held-out scenes "
+        f"({', '.join(HELD_OUT)}), MJX clutter check")
+  metrics = MJXEvaluator(ev_cfg)(dm.params, dm.step)
+  times["eval_s"] = time.perf_counter() - t0
+  result = {"annotations": summary["annotations"], "eval": metrics, "time_s": times,
+            "checkpoint": str(dm.checkpoint)}
+  (out / "main_job.json").write_text(json.dumps(result, indent=1))
+  print(f"\nheld-out success rate {metrics['success_rate']:.1%} over {metrics['grasps']} grasps, "
+        f"diversity {metrics['diversity']:.3g}; " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
+  print(f"checkpoint: {dm.checkpoint} (trojax.load_checkpoint); summary: {out / 'main_job.json'}")
+  return result
