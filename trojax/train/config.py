@@ -44,7 +44,7 @@ class DataConfig:
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
   every: int = 0  # steps between evaluations (and one at the end); 0 = never
-  kind: str = "synthetic"  # a name in trojax.train.evaluate.EVALUATORS ("mjx": the sim issue)
+  kind: str = "synthetic"  # a name in trojax.train.evaluate.EVALUATORS ("mjx": held-out dataset objects in MJX)
   hands: int = 2  # held-out procedural hands (seeds 1_000_000 + i, disjoint from training)
   scenes: int = 4  # held-out synthetic scenes per hand
   grasps: int = 8  # grasps sampled per scene

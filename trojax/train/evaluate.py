@@ -2,10 +2,10 @@
 
 An evaluator is any callable `(params, step) -> {name: number}`; `EVALUATORS` maps
 `--eval.kind` names to factories `(TrainConfig) -> evaluator`, and `register` adds one. The
-issue asks for the MJX success rate and diversity of grasps sampled on held-out objects; that
-evaluator belongs with the simulated grasp check (issue 4) and is registered as "mjx" there.
-Until then "synthetic" samples grasps (`trojax.sample`) for held-out synthetic scenes and hands
-(procedural:1_000_000 + i, never trained on) and reports what can be measured without a
+issue asks for the MJX success rate and diversity of grasps sampled on held-out objects: "mjx"
+(MJXEvaluator, below) does that on a dataset's held-out objects. "synthetic", for runs on the
+synthetic source, samples grasps for held-out synthetic scenes and hands (procedural:1_000_000
++ i, never trained on) and reports what can be measured without a
 simulator: finiteness, the IK error of the retargeted grasps, how near the hand comes to the
 object, and the spread of the wrist positions (a crude diversity).
 """
@@ -39,8 +39,7 @@ def make(cfg) -> Evaluator | None:
   if cfg.eval.every <= 0:
     return None
   if cfg.eval.kind not in EVALUATORS:
-    hint = " (it arrives with the simulated grasp check, issue 4)" if cfg.eval.kind == "mjx" else ""
-    raise TrojaxError(f"eval.kind: no evaluator {cfg.eval.kind!r}{hint}; known: {', '.join(EVALUATORS)}")
+    raise TrojaxError(f"eval.kind: no evaluator {cfg.eval.kind!r}; known: {', '.join(EVALUATORS)}")
   return EVALUATORS[cfg.eval.kind](cfg)
 
 
@@ -98,8 +97,8 @@ class MJXEvaluator:
   Takes up to `eval.scenes` annotations of held-out target objects (trojax.train.data.split),
   one per scene, rebuilds each scene, samples `eval.grasps` grasps with `trojax.sample` and runs
   the clutter protocol (trojax.sim.check): success rate over all grasps, T(R,O)'s diversity
-  (trojax.sim.metrics.diversity_std) over the successful ones (NaN under two), and the failure
-  reasons. Each scene compiles its own simulation once; later evaluations reuse it.
+  (trojax.sim.metrics.diversity_std) over each scene's successful ones, averaged (NaN when no
+  scene has two), and the failure reasons. Each scene compiles its own simulation once; later evaluations reuse it.
   """
 
   def __init__(self, cfg):
@@ -145,7 +144,7 @@ class MJXEvaluator:
       succ.append(s)
     s = np.concatenate(succ)
     out = {"success_rate": float(s.mean()), "grasps": int(s.size)}
-    # Diversity over successes per hand (vectors of different hands do not mix): the mean.
+    # Diversity over the successes of each scene (vectors of different hands do not mix), averaged.
     div = [diversity_std(T, q) for T, q in zip(T_all, q_all) if len(T) >= 2]
     out["diversity"] = float(np.mean(div)) if div else float("nan")
     out.update({f"fail_{n}": int(c) for n, c in zip(REASONS, reasons) if n != "success" and c})
