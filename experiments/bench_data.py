@@ -19,7 +19,6 @@ if "--xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA
   os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                              " --xla_cpu_enable_concurrency_optimized_scheduler=false").strip()
 
-import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))

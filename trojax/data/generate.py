@@ -89,7 +89,6 @@ def _floating_path(out: Path, hand: str, grasp_type: str, k: int) -> Path:
 
 def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...], *, progress=True) -> dict:
   """Floating grasps for every (type, subset) of one hand, cached on disk -> {type: [arrays]}."""
-  from trojax.data import ppo
   from trojax.data.floating import FloatingConfig, floating_grasps
   from trojax.hand.library import load_hand
 

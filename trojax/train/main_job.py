@@ -24,8 +24,23 @@ VQ_STEPS = 100
 DM_STEPS = 300
 
 
+def _compilation_cache() -> None:
+  """XLA's persistent compilation cache under the trojax cache, so a second run of the main job
+  can reuse compiled programs (MJX and PPO programs take tens of seconds each on a CPU)."""
+  import os
+
+  import jax
+
+  if jax.config.jax_compilation_cache_dir is None:
+    root = os.environ.get("TROJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "trojax"))
+    jax.config.update("jax_compilation_cache_dir", os.path.join(root, "xla"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+
+
 def run(out, *, progress: bool = True) -> dict:
   from trojax.data.generate import PRESETS, _print_summary, generate
+
+  _compilation_cache()
   from trojax.train import config as config_lib
   from trojax.train.evaluate import MJXEvaluator
   from trojax.train.loop import train
