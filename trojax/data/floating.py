@@ -6,7 +6,7 @@ reward hook inside the jitted iteration adds the diversity bonus (trojax.data.re
 every training episode that succeeded into a ring buffer (SAVE_CAPACITY): the wrist pose
 relative to the object when grasping ended, the joint values then, the object and the
 iteration. Saving from the training rollouts, as the supplementary's pipeline does, costs no
-second compiled program; `collect_rounds` > 0 adds rollouts of the final policy.
+second compiled program.
 
 Object difficulty input (D_obj): for each object, the PPO iteration at which the policy first
 reached SUCCESS_HALF = 50% success on it, measured over a window of the last WINDOW iterations'
@@ -39,7 +39,6 @@ class FloatingConfig:
   # unroll_length = the episode length: every iteration is one whole episode per environment.
   ppo: ppo.PPOConfig = ppo.PPOConfig(num_envs=64, unroll_length=18, num_minibatches=4, update_epochs=4,
                                      learning_rate=1e-3, entropy_coef=1e-3, discount=0.97)
-  collect_rounds: int = 0  # extra rollouts of num_envs episodes of the final policy
   save_capacity: int = SAVE_CAPACITY
   seed: int = 0
 
@@ -79,17 +78,6 @@ def _ring_init(J: int, capacity: int):
           "filled": jnp.zeros(capacity, bool), "cursor": jnp.zeros((), jnp.int32)}
 
 
-def _ring_add(ring, rows: dict, keep):
-  """Write the rows where `keep` (K,) at the cursor, in order (overwriting the oldest)."""
-  size = ring["filled"].shape[0]
-  slot = ring["cursor"] + jnp.cumsum(keep.astype(jnp.int32)) - 1
-  slot = jnp.where(keep, slot % size, size)  # out of range: dropped
-  out = {k: ring[k].at[slot].set(v.astype(ring[k].dtype), mode="drop") for k, v in rows.items()}
-  out["filled"] = ring["filled"].at[slot].set(True, mode="drop")
-  out["cursor"] = (ring["cursor"] + jnp.sum(keep.astype(jnp.int32))) % size
-  return out
-
-
 def _hook(reward_cfg):
   """Diversity bonus + saving successful episode ends; state = (bank, ring, iteration)."""
   diversity = rewards.diversity_hook(reward_cfg)
@@ -101,26 +89,9 @@ def _hook(reward_cfg):
     flat = lambda x: x.reshape((-1,) + x.shape[2:])
     rows = {"T_object_root": flat(tr.info["T_object_root"]), "q": flat(tr.info["q_grasp"]),
             "object": flat(tr.info["object"]), "iteration": jnp.full(ends.shape, it, jnp.int32)}
-    return (bank, _ring_add(ring, rows, ends), it + 1), extra
+    return (bank, rewards.ring_add(ring, rows, ends), it + 1), extra
 
   return hook
-
-
-def make_collect(env, num_envs: int):
-  """Jitted collect(policy, key) -> final states of `num_envs` stochastic episodes."""
-
-  def collect(policy, key):
-    k_reset, k_run = jax.random.split(key)
-    s = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
-
-    def step(s, k):
-      a = ppo.act(policy, s.obs, k)
-      return jax.vmap(env.step)(s, a), None
-
-    s, _ = jax.lax.scan(step, s, jax.random.split(k_run, env.episode_length))
-    return s
-
-  return jax.jit(collect)
 
 
 def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = FloatingConfig(), *,
@@ -129,8 +100,8 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
   from trojax.sim.check import float32
   from trojax.sim.grasp_env import EnvConfig, GraspEnv
 
-  if cfg.iterations < 1 or cfg.collect_rounds < 0:
-    raise TrojaxError(f"FloatingConfig: iterations must be >= 1 and collect_rounds >= 0, got {cfg}")
+  if cfg.iterations < 1:
+    raise TrojaxError(f"FloatingConfig: iterations must be >= 1, got {cfg.iterations}")
   # The env's approach poses depend on env_config.seed only, so both grasp types of a subset
   # share them (and their host-side table); cfg.seed drives PPO.
   env_cfg = dataclasses.replace(env_config or EnvConfig(), grasp_type=grasp_type)
@@ -138,27 +109,18 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
   if cfg.ppo.unroll_length % env.episode_length:
     raise TrojaxError(f"FloatingConfig.ppo.unroll_length={cfg.ppo.unroll_length}: must be a multiple of "
                       f"the episode length {env.episode_length} (whole episodes per iteration)")
-  key = jax.random.PRNGKey(cfg.seed)
-  k_train, k_collect = jax.random.split(key)
+  k_train = jax.random.split(jax.random.PRNGKey(cfg.seed))[0]
   with float32():
     hook0 = (rewards.bank_init(env._feature_size), _ring_init(hand.num_joints, cfg.save_capacity),
              jnp.zeros((), jnp.int32))
     state, history = ppo.train(env, cfg.ppo, iterations=cfg.iterations, key=k_train,
                                reward_hook=_hook(env_cfg.rewards), hook_init=hook0, progress=progress)
     ring = jax.device_get(state.hook[1])
-    parts = [{k: np.asarray(ring[k])[np.asarray(ring["filled"])] for k in ("T_object_root", "q", "object")}]
-    if cfg.collect_rounds:
-      collect = make_collect(env, cfg.ppo.num_envs)
-      policy = (state.params, state.normalizer)
-      for k in jax.random.split(k_collect, cfg.collect_rounds):
-        f = jax.device_get(collect(policy, k))
-        ok = np.asarray(f.metrics["success"]) > 0.5
-        parts.append({"T_object_root": np.asarray(f.info["T_object_root"])[ok], "q": np.asarray(f.info["q_grasp"])[ok],
-                      "object": np.asarray(f.info["object"])[ok]})
+  filled = np.asarray(ring["filled"])
   O = env.num_objects
-  obj = np.concatenate([p["object"] for p in parts]).astype(np.int64)
-  T = _orthonormalise(np.concatenate([p["T_object_root"] for p in parts]))
-  q = np.clip(np.concatenate([p["q"] for p in parts]).astype(np.float64), hand.lower, hand.upper)
+  obj = np.asarray(ring["object"])[filled].astype(np.int64)
+  T = _orthonormalise(np.asarray(ring["T_object_root"])[filled])
+  q = np.clip(np.asarray(ring["q"], np.float64)[filled], hand.lower, hand.upper)
   last = history[-min(WINDOW, len(history)):]
   succ = sum(np.asarray(h["terminal_sum/success_by_object"]) for h in last)
   eps = sum(np.asarray(h["terminal_sum/episodes_by_object"]) for h in last)

@@ -99,15 +99,21 @@ def novelty(cfg: RewardConfig, bank, feature):
   return jnp.clip(nearest / cfg.div_scale, 0.0, 1.0)
 
 
+def ring_add(ring, rows: dict, keep):
+  """Write rows[k][i] where keep[i] (K,) into ring[k] at the cursor, in order, overwriting the
+  oldest; `ring` holds those arrays plus `filled` (size,) and `cursor` ()."""
+  size = ring["filled"].shape[0]
+  slot = ring["cursor"] + jnp.cumsum(keep.astype(jnp.int32)) - 1
+  slot = jnp.where(keep, slot % size, size)  # size: dropped by the scatters below
+  out = dict(ring, **{k: ring[k].at[slot].set(v.astype(ring[k].dtype), mode="drop") for k, v in rows.items()})
+  out["filled"] = ring["filled"].at[slot].set(True, mode="drop")
+  out["cursor"] = (ring["cursor"] + jnp.sum(keep.astype(jnp.int32))) % size
+  return out
+
+
 def bank_add(bank, features, keep):
-  """Append the rows of (K,F) `features` where `keep` (K,) into the ring, in order."""
-  size = bank["features"].shape[0]
-  slot = bank["cursor"] + jnp.cumsum(keep.astype(jnp.int32)) - 1
-  slot = jnp.where(keep, slot % size, size)  # size: dropped by the scatter below
-  feats = bank["features"].at[slot].set(features.astype(jnp.float32), mode="drop")
-  filled = bank["filled"].at[slot].set(True, mode="drop")
-  return {"features": feats, "filled": filled,
-          "cursor": (bank["cursor"] + jnp.sum(keep.astype(jnp.int32))) % size}
+  """Append the rows of (K,F) `features` where `keep` (K,) into the bank's ring, in order."""
+  return ring_add(bank, {"features": features}, keep)
 
 
 def diversity_hook(cfg: RewardConfig):

@@ -61,11 +61,14 @@ class HandLinks:
     self.link_index = np.asarray(f.link_index)
     self._fk = jax.jit(lambda T, q: forward_kinematics(hand, T, q))
 
+  def T_root_link(self, q: np.ndarray) -> np.ndarray:
+    """(J,) -> (L,4,4) float64 link poses in the root frame (float32 FK on the host CPU)."""
+    with _on_host():
+      return np.asarray(self._fk(_EYE, np.asarray(q, np.float32)), np.float64)
+
   def T_world_link(self, T_world_root: np.ndarray, q: np.ndarray) -> np.ndarray:
     """(4,4), (J,) -> (G,4,4) float32 graph-link poses, identity on padding."""
-    with _on_host():
-      T_root_link = np.asarray(self._fk(_EYE, np.asarray(q, np.float32)), np.float64)
-    T = (np.asarray(T_world_root, np.float64)[None] @ T_root_link)[self.link_index]
+    T = (np.asarray(T_world_root, np.float64)[None] @ self.T_root_link(q))[self.link_index]
     return np.where(self.links["mask"][:, None, None], T, np.eye(4)).astype(np.float32)
 
 

@@ -55,6 +55,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from trojax import se3
 from trojax.data import objects as objects_lib
 from trojax.data import rewards
 from trojax.errors import TrojaxError
@@ -266,6 +267,10 @@ class GraspEnv(_env_base()):
     with float32():
       self.mx = mjx.put_model(m)
       self._d0 = mjx.make_data(self.mx)
+      t = self.table
+      self._tab = {k: jnp.asarray(t[k], jnp.float32)
+                   for k in ("size", "mass", "inertia", "radius", "cloud", "T_object_root")}
+      self._tab["kind"] = jnp.asarray(t["kind"], jnp.int32)
     self._J = J
     self._obs_size = 3 * J + 6 + 3 + 6 + 3 + len(self._finger_rows) + 1 + 3 + 3 + 3 + 1
     self._feature_size = 6 + J
@@ -293,11 +298,8 @@ class GraspEnv(_env_base()):
     return GRASP_STEPS + LIFT_STEPS
 
   def _tables(self):
-    t = self.table
-    return {k: jnp.asarray(v, jnp.float32) for k, v in
-            dict(size=t["size"], mass=t["mass"], inertia=t["inertia"], radius=t["radius"],
-                 cloud=t["cloud"], T_object_root=t["T_object_root"]).items()} | {
-                     "kind": jnp.asarray(t["kind"], jnp.int32)}
+    """The object table as float32 device arrays (made once, in __init__)."""
+    return self._tab
 
   def _model(self, o):
     """The subset's model with object o's geom sizes, positions, mass and inertia."""
@@ -322,7 +324,7 @@ class GraspEnv(_env_base()):
     k_obj, k_app, k_push, k_next = jax.random.split(rng, 4)
     o = jax.random.randint(k_obj, (), 0, self.num_objects)
     a = jax.random.randint(k_app, (), 0, t["T_object_root"].shape[1])
-    T_root_obj = _inverse(t["T_object_root"][o, a])
+    T_root_obj = se3.inverse(t["T_object_root"][o, a])
     qpos = self._d0.qpos.at[jnp.asarray(self._q_adr)].set(jnp.asarray(self._q_open, jnp.float32))
     qpos = qpos.at[self._obj_q:self._obj_q + 3].set(T_root_obj[:3, 3])
     qpos = qpos.at[self._obj_q + 3:self._obj_q + 7].set(_mat_to_quat(T_root_obj[:3, :3]))
@@ -373,7 +375,7 @@ class GraspEnv(_env_base()):
     # End of grasping: record the grasp and the references the lifting phase is judged against.
     end_grasp = t == GRASP_STEPS - 1
     T_world_obj, T_world_root = quant["T_world_obj"], quant["T_world_root"]
-    T_object_root = _inverse(T_world_obj) @ T_world_root
+    T_object_root = se3.inverse(T_world_obj) @ T_world_root
     q_now = jnp.clip(d.qpos[jnp.asarray(self._q_adr)], lo, hi)
     feat = rewards.grasp_feature(T_object_root @ jnp.asarray(self.hand.T_root_palm, jnp.float32),
                                  self._q_norm(q_now), tab["radius"][o])
@@ -410,8 +412,8 @@ class GraspEnv(_env_base()):
 
   def _quantities(self, d, o):
     tab = self._tables()
-    T_world_root = _pose(d.xpos[self._root], d.xmat[self._root])
-    T_world_obj = _pose(d.xpos[self._obj_body], d.xmat[self._obj_body])
+    T_world_root = se3.make(d.xmat[self._root], d.xpos[self._root])
+    T_world_obj = se3.make(d.xmat[self._obj_body], d.xpos[self._obj_body])
     cloud = tab["cloud"][o] @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
     b = jnp.asarray(self._link_body)
     pts = jnp.einsum("lij,lpj->lpi", d.xmat[b], jnp.asarray(self._link_pts)) + d.xpos[b][:, None, :]
@@ -419,19 +421,17 @@ class GraspEnv(_env_base()):
     fingers = dist[jnp.asarray(self._finger_rows)]
     palm = dist[jnp.asarray(self._palm_rows)]
     dbar_palm = jnp.min(palm) if self._palm_rows.size else jnp.asarray(DBAR_MAX)
-    obj_in_root = (_inverse(T_world_root) @ T_world_obj)[:3, 3]
+    obj_in_root = (se3.inverse(T_world_root) @ T_world_obj)[:3, 3]
     # Distances saturate at DBAR_MAX: an object knocked away must not weigh by how far it flew.
     fingers = jnp.minimum(fingers, DBAR_MAX)
     return dict(T_world_root=T_world_root, T_world_obj=T_world_obj, fingers=fingers, dbar=jnp.mean(fingers),
                 dbar_palm=dbar_palm, obj_in_root=obj_in_root)
 
   def _obs(self, d, o, info, quant):
-    from trojax import se3
-
     tab = self._tables()
     J = self._J
     P = jnp.asarray(self.hand.T_root_palm, jnp.float32)
-    T_palm_obj = _inverse(quant["T_world_root"] @ P) @ quant["T_world_obj"]
+    T_palm_obj = se3.inverse(quant["T_world_root"] @ P) @ quant["T_world_obj"]
     R_world_palm = (quant["T_world_root"] @ P)[:3, :3]
     v_obj = R_world_palm.T @ d.qvel[self._obj_v:self._obj_v + 3]
     q = d.qpos[jnp.asarray(self._q_adr)]
@@ -466,16 +466,6 @@ def _substeps(m, d, target, force, damp, obj_body: int, obj_v: int):
 
   d, _ = jax.lax.scan(body, d, None, length=SUBSTEPS)
   return d
-
-
-def _pose(p, R):
-  return jnp.concatenate([jnp.concatenate([R, p[:, None]], axis=1),
-                          jnp.array([[0.0, 0.0, 0.0, 1.0]], p.dtype)], axis=0)
-
-
-def _inverse(T):
-  R, t = T[:3, :3], T[:3, 3]
-  return _pose(-R.T @ t, R.T)
 
 
 def _perpendicular(v, up):

@@ -22,23 +22,20 @@ batch does not depend on the batch size, the device count or which process makes
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import functools
 
-import jax
 import numpy as np
 
+from trojax.data.source import HandLinks
 from trojax.errors import TrojaxError
 from trojax.hand.library import load_hand
-from trojax.hand.model import HandModel, forward_kinematics
+from trojax.hand.model import HandModel
 
 HELD_OUT_HAND_SEED = 1_000_000
 TABLE_HALF = 0.3  # m
 EXTENT = (0.05, 0.15)  # m, largest bounding-box side of an object
 POOL_POINTS = 4  # surface samples per object in the pool, as a multiple of object_points
 KINDS = ("box", "sphere", "cylinder", "capsule", "blob")
-_EYE = np.eye(4, dtype=np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,45 +93,13 @@ def palm_pose(rng: np.random.Generator, object_points: np.ndarray, stand_off) ->
   return T
 
 
-class _Hand:
-  """One hand of the pool: its model, float32 link features and a CPU-jitted FK in the root frame."""
-
-  def __init__(self, hand: HandModel):
-    self.model = hand
-    f = hand.features
-    self.links = {"bps": f.bps, "centroid": f.centroid, "radius": f.radius, "pos": f.pos,
-                  "kin": f.kin}
-    self.links = {k: np.asarray(v, np.float32) for k, v in self.links.items()}
-    self.links["mask"] = np.asarray(f.mask, bool)
-    self.link_index = np.asarray(f.link_index)
-    self.T_palm_root = np.linalg.inv(hand.T_root_palm)
-    self.fk = jax.jit(lambda T, q: forward_kinematics(hand, T, q))
-
-  def T_root_link(self, q: np.ndarray) -> np.ndarray:
-    with _on_host():
-      return np.asarray(self.fk(_EYE, np.asarray(q, np.float32)), np.float64)
+_HANDS: dict[str, HandLinks] = {}
 
 
-@functools.lru_cache(maxsize=1)
-def _host_device():
-  try:
-    return jax.local_devices(backend="cpu")[0]
-  except RuntimeError:  # JAX_PLATFORMS without cpu
-    return None
-
-
-def _on_host():
-  """Small per-example work stays on the CPU, off the accelerator's stream, when it can."""
-  device = _host_device()
-  return contextlib.nullcontext() if device is None else jax.default_device(device)
-
-
-_HANDS: dict[str, _Hand] = {}
-
-
-def _pool_hand(name: str) -> _Hand:
+def _pool_hand(name: str) -> HandLinks:
+  """One hand of the pool: its model, float32 link features and a host-side FK (cached)."""
   if name not in _HANDS:
-    _HANDS[name] = _Hand(load_hand(name))
+    _HANDS[name] = HandLinks(load_hand(name))
   return _HANDS[name]
 
 
@@ -169,7 +134,7 @@ class SyntheticSource:
     pts, _ = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(2**31)))
     return np.asarray(pts, np.float64)
 
-  def _draw(self, j: int) -> tuple[dict[str, np.ndarray], _Hand]:
+  def _draw(self, j: int) -> tuple[dict[str, np.ndarray], HandLinks]:
     cfg = self.cfg
     rng = np.random.default_rng((cfg.seed, self.stream, int(j)))
     hand = self.hands[int(rng.integers(len(self.hands)))]
@@ -178,14 +143,12 @@ class SyntheticSource:
     obj -= np.array([obj[:, 0].mean(), obj[:, 1].mean(), obj[:, 2].min()])
     env = np.concatenate([rng.uniform(-TABLE_HALF, TABLE_HALF, size=(cfg.env_points, 2)),
                           np.zeros((cfg.env_points, 1))], axis=1)
-    T_world_root = palm_pose(rng, obj, cfg.stand_off) @ hand.T_palm_root
     m = hand.model
+    T_world_root = palm_pose(rng, obj, cfg.stand_off) @ np.linalg.inv(m.T_root_palm)
     lo, hi = np.clip(m.lower, -np.pi, np.pi), np.clip(m.upper, -np.pi, np.pi)  # continuous joints
     q = m.rest + rng.uniform() * (rng.uniform(lo, hi) - m.rest)
-    T_world_link = (T_world_root[None] @ hand.T_root_link(q))[hand.link_index]
-    T_world_link = np.where(hand.links["mask"][:, None, None], T_world_link, np.eye(4))
     ex = {"object_points": obj.astype(np.float32), "env_points": env.astype(np.float32),
-          "T_world_link": T_world_link.astype(np.float32), **hand.links}
+          "T_world_link": hand.T_world_link(T_world_root, q), **hand.links}
     return ex, hand
 
   def example(self, j: int) -> dict[str, np.ndarray]:
