@@ -36,11 +36,11 @@ def targets(hand, n: int, seed: int = 0):
   return jax.vmap(trojax.forward_kinematics, in_axes=(None, 0, 0))(hand, T, jnp.asarray(q))
 
 
-def trojax_ms(hand, batch: int, seeds: int, iterations: int):
+def trojax_ms(hand, batch: int, seeds: int, iterations: int, solver: str):
   tgt = targets(hand, batch)
   mask = jnp.ones(hand.num_links, bool)
   f = jax.jit(lambda t, k: ik.retarget_batch(hand, t, mask, key=k, num_seeds=seeds,
-                                                  iterations=iterations))
+                                                  iterations=iterations, linear_solver=solver))
   t0 = time.perf_counter()
   res = f(tgt, jax.random.key(0))
   res.q.block_until_ready()
@@ -80,6 +80,8 @@ def main(argv=None) -> None:
   p.add_argument("--batches", nargs="+", type=int, default=[1, 64, 1024, 4096])
   p.add_argument("--seeds", type=int, default=8)
   p.add_argument("--iterations", type=int, default=20, help="LM iterations per seed")
+  p.add_argument("--solvers", nargs="+", default=["cholesky"], choices=ik.LINEAR_SOLVERS,
+                 help="LM step linear solvers to compare (the first is trojax's default)")
   p.add_argument("--scipy", action="store_true")
   args = p.parse_args(argv)
   rows = []
@@ -87,11 +89,12 @@ def main(argv=None) -> None:
     hand = trojax.load_hand(name)
     ref = scipy_ms_per_grasp(hand) if args.scipy else None
     for b in args.batches:
-      ms, compile_s, err = trojax_ms(hand, b, args.seeds, args.iterations)
-      rows.append([name, hand.num_joints, b, args.seeds, ms, 1e3 * b / ms, compile_s, err * 1e3,
-                   "-" if ref is None else ref * b])
-      print(rows[-1], flush=True)
-  text = benchlib.table(["hand", "J", "grasps", "seeds", "trojax ms", "grasps/s", "compile s",
+      for solver in args.solvers:
+        ms, compile_s, err = trojax_ms(hand, b, args.seeds, args.iterations, solver)
+        rows.append([name, hand.num_joints, b, args.seeds, solver, ms, 1e3 * b / ms, compile_s,
+                     err * 1e3, "-" if ref is None else ref * b])
+        print(rows[-1], flush=True)
+  text = benchlib.table(["hand", "J", "grasps", "seeds", "solver", "trojax ms", "grasps/s", "compile s",
                          "median err mm", "scipy ms (1 start, CPU, x batch)"], rows)
   benchlib.record(f"IK retargeting ({benchlib.device_name()})", text +
                   f"\n\n{args.iterations} LM iterations, float32, all seeds in one vmapped program; median of repeated calls.")

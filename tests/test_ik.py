@@ -109,6 +109,27 @@ def test_more_seeds_never_worse_and_one_seed_works():
     assert np.all(errs[b] <= errs[a] + 1e-7)
 
 
+def test_cholesky_step_matches_lu_and_a_float64_solve():
+  rng = np.random.default_rng(0)
+  for n in (7, 28):
+    J = rng.normal(size=(3 * n, n))
+    A = J.T @ J + 1e-2 * np.diag(np.diag(J.T @ J))
+    b = rng.normal(size=n)
+    x64 = np.linalg.solve(A, b)
+    for solver in ik.LINEAR_SOLVERS:
+      x = np.asarray(ik._spd_solve(jnp.asarray(A, jnp.float32), jnp.asarray(b, jnp.float32), solver))
+      np.testing.assert_allclose(x, x64, rtol=2e-3, atol=2e-4 * np.abs(x64).max())
+  hand = hand_of("procedural:3")
+  tgt = targets(hand, 16, seed=5)
+  mask = jnp.ones(hand.num_links, bool)
+  res = {s: ik.retarget_batch(hand, tgt, mask, key=jax.random.key(2), linear_solver=s)
+         for s in ik.LINEAR_SOLVERS}
+  for r in res.values():
+    assert np.all(np.asarray(r.position_error) < 1e-3)
+  with pytest.raises(trojax.TrojaxError, match="linear_solver"):
+    ik.retarget(hand, tgt[0], mask, key=jax.random.key(0), linear_solver="qr")
+
+
 def test_mask_restricts_the_fit():
   hand = hand_of("procedural:5")
   tgt = np.asarray(targets(hand, 4, seed=1)).copy()

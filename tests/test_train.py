@@ -185,6 +185,18 @@ def test_resume_continues_bit_for_bit(uninterrupted, tmp_path):
   assert all({"loss", "lr", "grad_norm", "samples_per_s", "mse_pos"} <= set(r) for r in steps)
 
 
+def test_time_limit_stops_with_a_checkpoint_and_resumes_exactly(uninterrupted, tmp_path):
+  cut = train(small(steps=4, time_limit_s=1e-9), tmp_path)  # over budget after the first step
+  assert cut.step == 1 and cut.losses == uninterrupted.losses[:1]
+  assert cut.checkpoint is not None and cut.checkpoint.name == "step_000000001"
+  assert "time limit" in (tmp_path / "log.jsonl").read_text()
+  rest = train(small(steps=4), tmp_path, resume=True)
+  assert rest.step == 4 and rest.losses == uninterrupted.losses[1:]
+  assert leaves_equal(rest.params, uninterrupted.params)
+  with pytest.raises(trojax.TrojaxError, match="time_limit_s"):
+    small(time_limit_s=-1.0)
+
+
 class Planted:
   """A source that replaces the object cloud of chosen batches with NaN."""
 

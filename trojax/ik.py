@@ -109,7 +109,21 @@ def _position_jacobian(hand, T_world_root, q, target, mask):
   return r.reshape(-1), J.reshape(-1, 6 + hand.num_joints)
 
 
-def _solve_one(hand, state, target, mask, iterations: int, orientation_weight: float):
+def _spd_solve(A, b, linear_solver: str):
+  """A x = b for the damped normal matrix A (symmetric positive definite by construction)."""
+  if linear_solver == "cholesky":
+    # Half the work of LU and no pivoting; on a GPU one batched potrf instead of getrf + pivots.
+    c = jax.lax.linalg.cholesky(A, symmetrize_input=False)
+    y = jax.lax.linalg.triangular_solve(c, b[:, None], left_side=True, lower=True)
+    return jax.lax.linalg.triangular_solve(c, y, left_side=True, lower=True, transpose_a=True)[:, 0]
+  return jnp.linalg.solve(A, b)
+
+
+LINEAR_SOLVERS = ("cholesky", "lu")
+
+
+def _solve_one(hand, state, target, mask, iterations: int, orientation_weight: float,
+               linear_solver: str = "cholesky"):
   """Projected LM from one seed; a step is kept only if it lowers the cost (branch-free)."""
   n = 6 + hand.num_joints
   dtype = state[1].dtype
@@ -128,7 +142,7 @@ def _solve_one(hand, state, target, mask, iterations: int, orientation_weight: f
     s, r, J, lam = carry
     JtJ = J.T @ J
     A = JtJ + lam * (jnp.diag(jnp.diag(JtJ)) + 1e-9 * jnp.eye(n, dtype=dtype))
-    trial = _apply(hand, s, -jnp.linalg.solve(A, J.T @ r))
+    trial = _apply(hand, s, -_spd_solve(A, J.T @ r, linear_solver))
     r_t, J_t = linearise(trial)
     better = r_t @ r_t < r @ r
     pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(better, x, y), a, b)
@@ -184,9 +198,16 @@ def check_inputs(hand: HandModel, T_world_link_target, link_mask, num_seeds: int
 
 
 def retarget(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds: int = 8,
-             iterations: int = 20, orientation_weight: float = 0.0) -> IKResult:
-  """(L,4,4) link targets, (L,) mask -> the best of `num_seeds` projected-LM solves."""
+             iterations: int = 20, orientation_weight: float = 0.0,
+             linear_solver: str = "cholesky") -> IKResult:
+  """(L,4,4) link targets, (L,) mask -> the best of `num_seeds` projected-LM solves.
+
+  `linear_solver`: how each LM step solves its damped normal equations, "cholesky" (default)
+  or "lu" (jnp.linalg.solve); the same step up to rounding.
+  """
   check_inputs(hand, T_world_link_target, link_mask, num_seeds)
+  if linear_solver not in LINEAR_SOLVERS:
+    raise TrojaxError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {linear_solver!r}")
   target = jnp.asarray(T_world_link_target)
   dtype = target.dtype if jnp.issubdtype(target.dtype, jnp.floating) else jnp.float32
   target = target.astype(dtype)
@@ -195,7 +216,7 @@ def retarget(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds:
   target = jnp.where(mask[:, None, None] > 0, target, jnp.eye(4, dtype=dtype))
   T0, q0 = _seeds(hand, target, mask, key, num_seeds)
   solve = functools.partial(_solve_one, hand, target=target, mask=mask, iterations=iterations,
-                            orientation_weight=orientation_weight)
+                            orientation_weight=orientation_weight, linear_solver=linear_solver)
   T, q = jax.vmap(lambda t, qq: solve((t, qq)))(T0, q0)
   err = jax.vmap(_mean_error, in_axes=(None, 0, 0, None, None))(hand, T, q, target, mask)
   best = jnp.argmin(err)
@@ -203,7 +224,8 @@ def retarget(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds:
 
 
 def retarget_batch(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds: int = 8,
-                   iterations: int = 20, orientation_weight: float = 0.0) -> IKResult:
+                   iterations: int = 20, orientation_weight: float = 0.0,
+                   linear_solver: str = "cholesky") -> IKResult:
   """(B,L,4,4) targets, (L,) or (B,L) mask -> IKResult with a leading batch axis B."""
   T_world_link_target = jnp.asarray(T_world_link_target)
   if T_world_link_target.ndim != 4:
@@ -222,5 +244,5 @@ def retarget_batch(hand: HandModel, T_world_link_target, link_mask, *, key, num_
       raise TrojaxError("T_world_link_target has NaN or infinite values on masked links")
   keys = jax.random.split(key, B)
   one = functools.partial(retarget, hand, num_seeds=num_seeds, iterations=iterations,
-                          orientation_weight=orientation_weight)
+                          orientation_weight=orientation_weight, linear_solver=linear_solver)
   return jax.vmap(lambda t, m, k: one(t, m, key=k))(T_world_link_target, link_mask, keys)

@@ -54,6 +54,9 @@ class GenerateConfig:
   num_obstacles: int | None = None  # None: 15-25 drawn per scene group
   obstacle_pool: str = "obstacles"
   seed: int = 0
+  # Subsets of one primitive kind each: the grasp env then lists contact pairs for that kind only
+  # (1.9x cheaper steps), at one policy (one compile) per kind present.
+  group_by_kind: bool = False
 
 
 PRESETS = {
@@ -66,7 +69,7 @@ PRESETS = {
     # GPU: four library hands, 128 primitives (5-10 cm), both grasp types.
     "gpu": GenerateConfig(hands=("allegro", "barrett", "schunk_svh", "shadow"), objects="gpu",
                           iterations=16, num_envs=512, resting_poses=128, floating_per_object=16,
-                          tabletop_per_object=16, scene_group=16),
+                          tabletop_per_object=16, scene_group=16, group_by_kind=True),
 }
 
 
@@ -94,7 +97,7 @@ def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...],
 
   hand = load_hand(hand_name)
   results = {t: [] for t in cfg.grasp_types}
-  subsets = [ids[i:i + cfg.subset] for i in range(0, len(ids), cfg.subset)]
+  subsets = _subsets(ids, cfg.subset, cfg.group_by_kind)
   for t in cfg.grasp_types:
     for k, sub in enumerate(subsets):
       path = _floating_path(out, hand_name, t, k)
@@ -114,6 +117,16 @@ def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...],
       with np.load(path) as z:
         results[t].append({k: z[k] for k in z.files})
   return results
+
+
+def _subsets(ids: tuple[str, ...], size: int, by_kind: bool) -> list[tuple[str, ...]]:
+  """Chunks of at most `size` ids, in order; with by_kind, each chunk holds one kind."""
+  from trojax.data.objects import parse
+
+  groups = {}
+  for i in ids:
+    groups.setdefault(parse(i)[0] if by_kind else "", []).append(i)
+  return [tuple(g[j:j + size]) for g in groups.values() for j in range(0, len(g), size)]
 
 
 def _save_npz(path: Path, **arrays) -> None:
@@ -224,7 +237,8 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
     raise TrojaxError(f"grasp types {bad}: expected a subset of {GRASP_TYPES}")
   t0 = time.perf_counter()
   out.mkdir(parents=True, exist_ok=True)
-  _write_json(out / "config.json", dataclasses.asdict(cfg), check_same=True)
+  _check_config(out / "config.json", cfg)
+  _write_json(out / "config.json", dataclasses.asdict(cfg))
   # Hand-major: a hand's policies train when its first unit runs, so a run cut short leaves
   # whole hands done (and stage 1 of a finished hand is never redone: its files are kept).
   per_hand, t_stage1 = {}, [0.0]
@@ -252,11 +266,25 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   return summary
 
 
-def _write_json(path: Path, obj, *, check_same: bool = False) -> None:
+def _check_config(path: Path, cfg: GenerateConfig) -> None:
+  """A folder resumes only under the configuration that started it. A field added to
+  GenerateConfig after the folder was written counts as its default."""
+  if not path.exists():
+    return
+  saved = json.loads(path.read_text())
+  now = json.loads(json.dumps(dataclasses.asdict(cfg)))
+  default = json.loads(json.dumps({f.name: f.default for f in dataclasses.fields(GenerateConfig)
+                                   if f.default is not dataclasses.MISSING}, default=list))
+  diff = sorted(k for k in set(saved) | set(now)
+                if saved.get(k, default.get(k)) != now.get(k, default.get(k)))
+  if diff:
+    said = ", ".join(f"{k}: {saved.get(k, default.get(k))!r} there, {now.get(k)!r} here" for k in diff)
+    raise TrojaxError(f"{path}: this folder was generated with another configuration ({said}); use a "
+                      f"new --out folder (or delete it) to change the preset, hands or objects")
+
+
+def _write_json(path: Path, obj) -> None:
   text = json.dumps(obj, indent=1, sort_keys=True)
-  if check_same and path.exists() and path.read_text() != text:
-    raise TrojaxError(f"{path}: this folder was generated with another configuration; use a new "
-                      f"--out folder (or delete it) to change the preset, hands or objects")
   tmp = path.with_name(f".{path.name}.tmp")
   tmp.write_text(text)
   os.replace(tmp, path)

@@ -74,6 +74,7 @@ class TrainConfig:
   init: str | None = None  # checkpoint whose parameters start this run (the pretrained VQ-VAE)
   decay: str = "cosine"  # learning rate after warm-up: "cosine" (to the last step) or "constant"
   max_bad_steps: int = 20  # consecutive non-finite steps before training stops
+  time_limit_s: float = 0.0  # wall-clock budget of one call (0: none); then checkpoint, evaluate, stop
   optim: AdamWConfig = AdamWConfig()
   data: DataConfig = DataConfig()
   eval: EvalConfig = EvalConfig()
@@ -90,6 +91,8 @@ class TrainConfig:
       v = get(self, name)
       if v < 1:
         raise TrojaxError(f"{name}: must be at least 1, got {v}")
+    if not self.time_limit_s >= 0:
+      raise TrojaxError(f"time_limit_s: must be >= 0 seconds, got {self.time_limit_s}")
     if self.dtype not in (None, "float32", "bfloat16"):
       raise TrojaxError(f"dtype: expected 'float32' or 'bfloat16', got {self.dtype!r}")
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import time
 from pathlib import Path
 
 import jax
@@ -171,7 +172,7 @@ def _steps(run: _Run, feed, state, start: int):
   cfg, mesh = run.cfg, run.mesh
   step_fn = step_lib.compiled(cfg.stage, cfg.adamw(), mesh)
   rows = cfg.batch_per_device * shard.local_devices(mesh)
-  pending = None
+  pending, t0 = None, time.monotonic()
   for s in range(start, cfg.steps):
     batch = feed.next_batch()
     data.check_batch(batch, rows)
@@ -180,6 +181,9 @@ def _steps(run: _Run, feed, state, start: int):
       run.record(*pending)
     pending = (s, metrics)
     ckpt_due, eval_due = _due(cfg.checkpoint.every, s, cfg.steps), _due(cfg.eval.every, s, cfg.steps)
+    # The budget ends a call as the last step would; `--resume` picks up from its checkpoint.
+    out_of_time = cfg.time_limit_s > 0 and time.monotonic() - t0 > cfg.time_limit_s
+    ckpt_due, eval_due = ckpt_due or out_of_time, eval_due or (out_of_time and cfg.eval.every > 0)
     if ckpt_due or eval_due:
       run.record(*pending)
       pending = None
@@ -187,6 +191,10 @@ def _steps(run: _Run, feed, state, start: int):
         run.save(state, s, feed.position())
       if eval_due:
         run.evaluate(state, s)
+    if out_of_time:
+      run.logger.event("note", step=s + 1, message=f"time limit of {cfg.time_limit_s:g} s reached: "
+                       f"stopped at step {s + 1} of {cfg.steps}; --resume continues")
+      break
   if pending is not None:
     run.record(*pending)
   return state
@@ -197,6 +205,9 @@ def train(cfg, out, *, resume=False, source=None, evaluator=None, devices=None) 
   `source` replaces the configured batch source, `evaluator` the configured evaluation hook,
   `devices` the mesh's devices (default: all)."""
   shard.initialize_distributed()
+  if cfg.time_limit_s > 0 and jax.process_count() > 1:
+    # Each host's clock would stop it at a different step and leave the others in a collective.
+    raise TrojaxError("time_limit_s: single-host runs only; set --steps for a multi-host run")
   out = Path(out)
   out.mkdir(parents=True, exist_ok=True)
   mesh = shard.make_mesh(devices)
