@@ -154,6 +154,37 @@ def test_fitted_primitive_encloses_the_mesh():
     assert np.all(fit.convex_hull.nearest.signed_distance(np.asarray(m.vertices)) > -1.5e-3)
 
 
+def test_box_obstacles_enclose_their_hulls(setup):
+  from trojax.sim.build import SimOptions
+
+  hand, desc, table = setup["hand"], setup["desc"], setup["table"]
+  rng = np.random.default_rng(0)
+  obs = []
+  for i in range(3):
+    T = np.eye(4)
+    T[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0] * np.array([1, 1, 1])
+    if np.linalg.det(T[:3, :3]) < 0:
+      T[:3, 0] *= -1
+    T[:3, 3] = [0.3 + 0.1 * i, 0.3, 0.05]
+    obs.append((random_hull(seed=10 + i, extent=0.06), T))
+  scene = Scene.make(table.target, table.T_world_object, env="table", obstacles=obs)
+  exact = build_sim(hand, desc, scene, "clutter").model
+  boxed = build_sim(hand, desc, scene, "clutter", SimOptions(obstacle_geometry="box")).model
+  obstacle_geoms = lambda m: [g for g in range(m.ngeom) if m.geom(g).name.startswith("env_obs")]
+  assert {int(exact.geom_type[g]) for g in obstacle_geoms(exact)} == {int(mujoco.mjtGeom.mjGEOM_MESH)}
+  assert {int(boxed.geom_type[g]) for g in obstacle_geoms(boxed)} == {int(mujoco.mjtGeom.mjGEOM_BOX)}
+  assert boxed.nmesh == exact.nmesh - len(obs) and boxed.npair == exact.npair
+  d = mujoco.MjData(boxed)
+  mujoco.mj_forward(boxed, d)
+  for i, g in enumerate(obstacle_geoms(boxed)):  # every hull vertex inside its world box
+    mesh, T = obs[i]
+    v = np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3]
+    local = (v - d.geom_xpos[g]) @ d.geom_xmat[g].reshape(3, 3)
+    assert np.all(np.abs(local) <= boxed.geom_size[g] + 1e-6)
+  with pytest.raises(trojax.TrojaxError, match="obstacle_geometry"):
+    SimOptions(obstacle_geometry="hull")
+
+
 @pytest.mark.parametrize("seed", range(8))
 def test_procedural_closing_signs(seed):
   hand = trojax.load_hand(f"procedural:{seed}")

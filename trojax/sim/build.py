@@ -66,7 +66,10 @@ Decisions (numbers in `SimOptions`):
   gyroscopic forces explicitly, and an object flicked away spinning at ~25 rad/s spun up until
   MJX returned NaN; the cap bounds that, the damping adds nothing measurable to a held object.
 * Environment parts and obstacles are static world geoms (tables and floors are planes); the
-  force protocol leaves them out (REFERENCE.md §5 checks hand and object alone).
+  force protocol leaves them out (REFERENCE.md §5 checks hand and object alone). Obstacles are
+  their hulls by default; `obstacle_geometry="box"` makes each shape its oriented bounding box,
+  as stage 3 settles them (trojax.scene.clutter): MJX traces one collision function per distinct
+  mesh, and a scene of 20 mesh obstacles took 6 minutes to compile on two cores.
 """
 
 from __future__ import annotations
@@ -111,6 +114,13 @@ class SimOptions:
   max_contact_points: int | None = None  # MJX: keep only the deepest contacts
   max_geom_pairs: int | None = None  # MJX: per collision function, only the nearest pairs
   object_hull_vertices: int | None = None  # re-cut the object's hulls (None: as the scene has them)
+  obstacle_geometry: str = "exact"  # obstacles' shapes as they are, or "box": oriented bounding boxes
+
+  def __post_init__(self):
+    for name, allowed in (("cone", ("elliptic", "pyramidal")), ("hand_geometry", ("fit", "hull")),
+                          ("obstacle_geometry", ("exact", "box"))):
+      if getattr(self, name) not in allowed:
+        raise TrojaxError(f"SimOptions.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
   object_angular_damping: float = 0.5  # 1/s (Isaac Gym's actor default)
   object_max_angular_velocity: float = 64.0  # rad/s (Isaac Gym's actor default), enforced per step
 
@@ -370,10 +380,13 @@ def _object_xml(x: _Xml, scene: Scene, opt: SimOptions) -> str:
                     f"      {inertial}"] + [f"      {g}" for g in geoms] + ["    </body>"])
 
 
-def _env_xml(x: _Xml, scene: Scene) -> list[str]:
+def _env_xml(x: _Xml, scene: Scene, opt: SimOptions) -> list[str]:
   out = [_geom_xml(x, g, f"env_{name}", hull_max=10**6) for name, g in scene.env.shapes()]
   for i, (ob, T) in enumerate(zip(scene.obstacles, scene.T_world_obstacles)):
-    out += [_geom_xml(x, g, f"env_obs{i}_{k}", T, hull_max=10**6) for k, g in enumerate(ob.shapes)]
+    shapes = ob.shapes
+    if opt.obstacle_geometry == "box":  # round_bias 0: the oriented bounding box, always
+      shapes = [fit_primitive(g, round_bias=0.0) if g.kind == "mesh" else g for g in shapes]
+    out += [_geom_xml(x, g, f"env_obs{i}_{k}", T, hull_max=10**6) for k, g in enumerate(shapes)]
   return ["    " + g for g in out]
 
 
@@ -403,7 +416,7 @@ def mjcf(hand: HandModel, desc: HandDescription, scene: Scene, protocol: str,
   with_env = protocol == "clutter"
   arm = _arm_xml(hand, desc, opt) if with_env else ""
   hand_body = _hand_xml(x, hand, desc, opt, arm=arm, gravcomp=with_env)
-  env = _env_xml(x, scene) if with_env else []
+  env = _env_xml(x, scene, opt) if with_env else []
   obj = _object_xml(x, scene, opt)
   hand_geoms = [f"h{i}_{k}" for i in _kept_links(hand, desc)
                 for k in range(len(desc.geometry.get(hand.link_names[i], ())))]

@@ -91,6 +91,14 @@ class SyntheticEvaluator:
 register("synthetic", SyntheticEvaluator)
 
 
+def _eval_sim():
+  from trojax.sim.build import SimOptions
+
+  # Obstacles as the oriented boxes stage 3 settled them as: with their hulls, one scene of 20
+  # obstacles took 6 minutes to compile on two cores (one collision function per mesh).
+  return SimOptions(obstacle_geometry="box")
+
+
 class MJXEvaluator:
   """Held-out objects of the dataset (`data.dir`): sample grasps, retarget, check in MJX.
 
@@ -136,7 +144,8 @@ class MJXEvaluator:
       ok = np.all(np.isfinite(T), axis=(1, 2)) & np.all(np.isfinite(q), axis=1)
       s = np.zeros(len(T), bool)
       if ok.any():
-        rep = check_grasps(hand, scene, T[ok], np.clip(q[ok], hand.lower, hand.upper), protocol="clutter")
+        rep = check_grasps(hand, scene, T[ok], np.clip(q[ok], hand.lower, hand.upper), protocol="clutter",
+                           options=_eval_sim())
         s[ok] = np.asarray(rep.success)
         reasons += np.bincount(np.asarray(rep.reason), minlength=len(REASONS))
         T_all.append(T[ok][s[ok]])
