@@ -80,7 +80,7 @@ def main(argv=None) -> None:
   p.add_argument("--batches", nargs="+", type=int, default=[1, 64, 1024, 4096])
   p.add_argument("--seeds", type=int, default=8)
   p.add_argument("--iterations", type=int, default=20, help="LM iterations per seed")
-  p.add_argument("--solvers", nargs="+", default=["cholesky"], choices=ik.LINEAR_SOLVERS,
+  p.add_argument("--solvers", nargs="+", default=["lu"], choices=ik.LINEAR_SOLVERS,
                  help="LM step linear solvers to compare (the first is trojax's default)")
   p.add_argument("--scipy", action="store_true")
   args = p.parse_args(argv)

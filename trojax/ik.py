@@ -112,18 +112,19 @@ def _position_jacobian(hand, T_world_root, q, target, mask):
 def _spd_solve(A, b, linear_solver: str):
   """A x = b for the damped normal matrix A (symmetric positive definite by construction)."""
   if linear_solver == "cholesky":
-    # Half the work of LU and no pivoting; on a GPU one batched potrf instead of getrf + pivots.
+    # Half the work of LU and no pivoting: faster on an H100 up to 64 grasps x 8 seeds, slower
+    # from 1024 on (docs/BENCHMARKS.md), where XLA's batched LU wins.
     c = jax.lax.linalg.cholesky(A, symmetrize_input=False)
     y = jax.lax.linalg.triangular_solve(c, b[:, None], left_side=True, lower=True)
     return jax.lax.linalg.triangular_solve(c, y, left_side=True, lower=True, transpose_a=True)[:, 0]
   return jnp.linalg.solve(A, b)
 
 
-LINEAR_SOLVERS = ("cholesky", "lu")
+LINEAR_SOLVERS = ("lu", "cholesky")
 
 
 def _solve_one(hand, state, target, mask, iterations: int, orientation_weight: float,
-               linear_solver: str = "cholesky"):
+               linear_solver: str = "lu"):
   """Projected LM from one seed; a step is kept only if it lowers the cost (branch-free)."""
   n = 6 + hand.num_joints
   dtype = state[1].dtype
@@ -199,11 +200,12 @@ def check_inputs(hand: HandModel, T_world_link_target, link_mask, num_seeds: int
 
 def retarget(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds: int = 8,
              iterations: int = 20, orientation_weight: float = 0.0,
-             linear_solver: str = "cholesky") -> IKResult:
+             linear_solver: str = "lu") -> IKResult:
   """(L,4,4) link targets, (L,) mask -> the best of `num_seeds` projected-LM solves.
 
-  `linear_solver`: how each LM step solves its damped normal equations, "cholesky" (default)
-  or "lu" (jnp.linalg.solve); the same step up to rounding.
+  `linear_solver`: how each LM step solves its damped normal equations, "lu" (jnp.linalg.solve,
+  the default: faster at batches of 1024+ on an H100) or "cholesky" (faster at small batches);
+  the same step up to rounding.
   """
   check_inputs(hand, T_world_link_target, link_mask, num_seeds)
   if linear_solver not in LINEAR_SOLVERS:
@@ -225,7 +227,7 @@ def retarget(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds:
 
 def retarget_batch(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds: int = 8,
                    iterations: int = 20, orientation_weight: float = 0.0,
-                   linear_solver: str = "cholesky") -> IKResult:
+                   linear_solver: str = "lu") -> IKResult:
   """(B,L,4,4) targets, (L,) or (B,L) mask -> IKResult with a leading batch axis B."""
   T_world_link_target = jnp.asarray(T_world_link_target)
   if T_world_link_target.ndim != 4:
