@@ -154,19 +154,40 @@ def test_fitted_primitive_encloses_the_mesh():
     assert np.all(fit.convex_hull.nearest.signed_distance(np.asarray(m.vertices)) > -1.5e-3)
 
 
+def _obstacles(n: int, seed: int = 0):
+  rng = np.random.default_rng(seed)
+  out = []
+  for i in range(n):
+    T = np.eye(4)
+    T[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    if np.linalg.det(T[:3, :3]) < 0:
+      T[:3, 0] *= -1
+    T[:3, 3] = [0.3 + 0.1 * (i % 4), 0.3 + 0.15 * (i // 4), 0.05]
+    out.append((random_hull(seed=10 + i, extent=0.06), T))
+  return out
+
+
+def test_evaluator_options_give_the_protocol_outcomes(setup):
+  from trojax.train.evaluate import _eval_sim
+
+  hand, table = setup["hand"], setup["table"]
+  scene = Scene.make(table.target, table.T_world_object, env="table", obstacles=_obstacles(8))
+  # More hand x obstacle pairs than max_geom_pairs keeps, so the limit is exercised.
+  sim = build_sim(hand, setup["desc"], scene, "clutter")
+  assert len(sim.hand_geoms) * 8 > 1.5 * _eval_sim().max_geom_pairs
+  exact = check_grasps(hand, scene, setup["T"], setup["q"], protocol="clutter", batch_size=B)
+  fast = check_grasps(hand, scene, setup["T"], setup["q"], protocol="clutter", batch_size=B,
+                      options=_eval_sim())
+  np.testing.assert_array_equal(np.asarray(fast.success), np.asarray(exact.success))
+  np.testing.assert_array_equal(np.asarray(fast.reason), np.asarray(exact.reason))
+  assert np.asarray(exact.success).any()
+
+
 def test_box_obstacles_enclose_their_hulls(setup):
   from trojax.sim.build import SimOptions
 
   hand, desc, table = setup["hand"], setup["desc"], setup["table"]
-  rng = np.random.default_rng(0)
-  obs = []
-  for i in range(3):
-    T = np.eye(4)
-    T[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0] * np.array([1, 1, 1])
-    if np.linalg.det(T[:3, :3]) < 0:
-      T[:3, 0] *= -1
-    T[:3, 3] = [0.3 + 0.1 * i, 0.3, 0.05]
-    obs.append((random_hull(seed=10 + i, extent=0.06), T))
+  obs = _obstacles(3)
   scene = Scene.make(table.target, table.T_world_object, env="table", obstacles=obs)
   exact = build_sim(hand, desc, scene, "clutter").model
   boxed = build_sim(hand, desc, scene, "clutter", SimOptions(obstacle_geometry="box")).model

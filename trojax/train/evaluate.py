@@ -94,9 +94,11 @@ register("synthetic", SyntheticEvaluator)
 def _eval_sim():
   from trojax.sim.build import SimOptions
 
-  # Obstacles as the oriented boxes stage 3 settled them as: with their hulls, one scene of 20
-  # obstacles took 6 minutes to compile on two cores (one collision function per mesh).
-  return SimOptions(obstacle_geometry="box")
+  # Obstacles as the oriented boxes stage 3 settled them as, and each collision function limited
+  # to its 32 nearest pairs: the first check of an Allegro scene with 24 obstacles (2 cores)
+  # took 6 min with their hulls, 221 s as boxes, 69 s with both (MJX otherwise computes every
+  # listed pair). A training-time monitor; the protocol's own default checks every pair.
+  return SimOptions(obstacle_geometry="box", max_geom_pairs=32)
 
 
 class MJXEvaluator:
