@@ -115,14 +115,14 @@ class SimOptions:
   max_geom_pairs: int | None = None  # MJX: per collision function, only the nearest pairs
   object_hull_vertices: int | None = None  # re-cut the object's hulls (None: as the scene has them)
   obstacle_geometry: str = "exact"  # obstacles' shapes as they are, or "box": oriented bounding boxes
+  object_angular_damping: float = 0.5  # 1/s (Isaac Gym's actor default)
+  object_max_angular_velocity: float = 64.0  # rad/s (Isaac Gym's actor default), enforced per step
 
   def __post_init__(self):
     for name, allowed in (("cone", ("elliptic", "pyramidal")), ("hand_geometry", ("fit", "hull")),
                           ("obstacle_geometry", ("exact", "box"))):
       if getattr(self, name) not in allowed:
         raise TrojaxError(f"SimOptions.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
-  object_angular_damping: float = 0.5  # 1/s (Isaac Gym's actor default)
-  object_max_angular_velocity: float = 64.0  # rad/s (Isaac Gym's actor default), enforced per step
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
