@@ -94,8 +94,9 @@ def main(argv=None) -> int:
           ["achieved TFLOP/s", f"{achieved / 1e12:.2f}"], ["fraction of bf16 peak", f"{achieved / PEAK:.2%}"],
           ["loss first -> last", f"{losses[0]} -> {losses[-1]}"]]
   for e in _records(out / "diffusion", "eval"):
+    div = "n/a: fewer than 2 successes in a scene" if e.get("diversity") is None else f"{e['diversity']:.4g}"
     rows.append([f"held-out success @ step {e['step']}",
-                 f"{e['success_rate']:.3f} of {e['grasps']} (diversity {e['diversity']})"])
+                 f"{e['success_rate']:.3f} of {e['grasps']} (diversity {div})"])
   if a.export:
     path = checkpoint.export(res.checkpoint, a.export)
     rows.append(["exported bf16 parameters, bytes", _size(path)])
