@@ -8,8 +8,6 @@ clutter check's C MuJoCo model for hand/arm penetration, C MuJoCo for the settle
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-import mujoco
 import numpy as np
 import pytest
 import trimesh
@@ -17,16 +15,16 @@ from scipy.spatial import ConvexHull, Delaunay
 
 import trojax
 from trojax.data.objects import primitive_id, scene_object
-from trojax.hand.library import load_description
-from trojax.hand.model import joint_values
-from trojax.scene import EnvSpec, Scene
+from trojax.scene import EnvSpec
 from trojax.scene.clutter import (BOX_SIDE, BOX_WALL, KINDS, SHELF_DEPTH, SHELF_HEIGHT, SHELF_LENGTH, TABLE_SIDE,
                                   ClutterOptions, build_scenes, hull2d, interior, polygon_gap, valid_obstacles)
-from trojax.sim.build import arm_capsule, build_sim
-from trojax.sim.check import MAX_PEN_ENV, _default_signs, _mat_to_quat
+from trojax.sim.build import arm_capsule
+from trojax.sim.check import MAX_PEN_ENV, _default_signs
 from trojax.sim.closing import protocol_targets
-from trojax.sim.grasps import close_until_contact, procedural_box_grasp, sim_link_points
+from trojax.sim.grasps import sim_link_points
 from trojax.sim.settle import SettleOptions, reference_settle, settler
+
+from simref import box_grasp, mujoco_env_depths
 
 HAND = "procedural:1"
 SEEDS = (0, 1)
@@ -36,11 +34,7 @@ K = 15
 
 @pytest.fixture(scope="module")
 def grasp():
-  hand, desc = trojax.load_hand(HAND), load_description(HAND)[0]
-  mesh, T_obj, T_root = procedural_box_grasp(hand, desc)
-  q = close_until_contact(hand, T_root, Scene.single(mesh, T_obj))
-  return dict(hand=hand, desc=desc, T_obj=T_obj, T_root=T_root, q=q,
-              object_id=primitive_id("box", *mesh.primitive.extents))
+  return box_grasp(HAND)
 
 
 @pytest.fixture(scope="module")
@@ -143,16 +137,7 @@ def test_hand_and_arm_clear_of_environment_in_the_check(scenes, grasp):
     scene = s.scene()
     assert len(scene.obstacles) == len(s.obstacle_ids) and scene.env == s.env
     assert scene.object_points.shape == (512, 3) and scene.env_points.shape == (2048, 3)
-    sim = build_sim(hand, desc, scene, "clutter")
-    m, d = sim.model, mujoco.MjData(sim.model)
-    m.body_pos[sim.root_body] = s.T_world_root[:3, 3]
-    m.body_quat[sim.root_body] = _mat_to_quat(s.T_world_root[None, :3, :3])[0]
-    d.qpos[sim.hand_qpos] = np.asarray(joint_values(hand, jnp.asarray(s.q)))[sim.hand_links]
-    mujoco.mj_forward(m, d)
-    body, env = set(map(int, sim.hand_geoms)) | set(map(int, sim.arm_geoms)), set(map(int, sim.env_geoms))
-    deep = [-c.dist for c in d.contact[:d.ncon]
-            if {int(c.geom1), int(c.geom2)} & body and {int(c.geom1), int(c.geom2)} & env]
-    assert max(deep + [0.0]) <= MAX_PEN_ENV, s.env.kind
+    assert mujoco_env_depths(hand, desc, scene, [s.T_world_root], [s.q])[0] <= MAX_PEN_ENV, s.env.kind
 
 
 def test_settled_obstacles_stay_put_in_c_mujoco(scenes):

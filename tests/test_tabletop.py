@@ -8,22 +8,18 @@ constructed grasps (a procedural hand wrapping a box, moved through the table).
 from __future__ import annotations
 
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 import pytest
 
 import trojax
-from trojax.data.objects import primitive_id, scene_object
+from trojax.data.objects import scene_object
 from trojax.data.tabletop import (TOLERANCE, drop, initial_poses, lowest_point, random_rotations, resting_poses,
                                   root_frame_links, snap, tabletop_filter)
-from trojax.hand.library import load_description
-from trojax.hand.model import joint_values
 from trojax.scene import EnvSpec, Scene, box
-from trojax.sim.build import build_sim
-from trojax.sim.check import _mat_to_quat
-from trojax.sim.grasps import close_until_contact, procedural_box_grasp
 from trojax.sim.penetration import env_depth, hand_shapes, plane_depth
 from trojax.sim.settle import SettleOptions, reference_settle, settler
+
+from simref import box_grasp, mujoco_env_depths
 
 HAND = "procedural:1"
 BLOB = "blob:7,0.05"
@@ -32,29 +28,7 @@ N_DROPS = 8
 
 @pytest.fixture(scope="module")
 def grasp():
-  hand, desc = trojax.load_hand(HAND), load_description(HAND)[0]
-  mesh, T_obj, T_root = procedural_box_grasp(hand, desc)
-  q = close_until_contact(hand, T_root, Scene.single(mesh, T_obj))
-  return dict(hand=hand, desc=desc, mesh=mesh, T_obj=T_obj, T_root=T_root, q=q,
-              object_id=primitive_id("box", *mesh.primitive.extents))
-
-
-def _mujoco_env_depths(hand, desc, scene, T_roots, qs):
-  """Deepest hand/arm-environment contact depth per grasp, from C MuJoCo's collision."""
-  sim = build_sim(hand, desc, scene, "clutter")
-  m, d = sim.model, mujoco.MjData(sim.model)
-  body, env = set(map(int, sim.hand_geoms)) | set(map(int, sim.arm_geoms)), set(map(int, sim.env_geoms))
-  out = []
-  for T, q in zip(T_roots, qs):
-    mujoco.mj_resetData(m, d)
-    m.body_pos[sim.root_body] = T[:3, 3]
-    m.body_quat[sim.root_body] = _mat_to_quat(T[None, :3, :3])[0]
-    d.qpos[sim.hand_qpos] = np.asarray(joint_values(hand, jnp.asarray(q)))[sim.hand_links]
-    mujoco.mj_forward(m, d)
-    deep = [-c.dist for c in d.contact[:d.ncon] if {int(c.geom1), int(c.geom2)} & body
-            and {int(c.geom1), int(c.geom2)} & env]
-    out.append(max(deep + [0.0]))
-  return np.array(out)
+  return box_grasp(HAND)
 
 
 def test_penetration_depth_matches_mujoco(grasp):
@@ -88,7 +62,7 @@ def test_penetration_depth_matches_mujoco(grasp):
   d0 = depth(np.zeros(n), u)[0]
   t = np.where((np.arange(n) % 2 == 0) & (d0 > target), hi, 0.0)
   mine, T = depth(t, u)
-  ref = _mujoco_env_depths(hand, desc, Scene.make(box_mesh(), env=env), T, q)
+  ref = mujoco_env_depths(hand, desc, Scene.make(box_mesh(), env=env), T, q)
   # Shallow (the regime the 1-2 mm thresholds live in): the same depth. Deep (a capsule's axis
   # inside a 15 mm board), MuJoCo reports a contact point's depth, not the exact translation
   # needed, so there only: never less than MuJoCo.
@@ -132,7 +106,7 @@ def test_filter_rejects_grasps_through_the_table(grasp):
     np.testing.assert_allclose(rows.T_world_object[k][:2, 3], p[:2, 3], atol=1e-9)
   # The rejected rows really penetrate: C MuJoCo's table contacts at the same wrist poses.
   T_all = np.stack([poses[p] @ grasps[g] for p in range(2) for g in range(3)])
-  ref = _mujoco_env_depths(hand, desc, Scene.make(box_mesh(), env="table"), T_all, np.tile(q, (6, 1)))
+  ref = mujoco_env_depths(hand, desc, Scene.make(box_mesh(), env="table"), T_all, np.tile(q, (6, 1)))
   mine = plane_depth(hand_shapes(hand, desc), T_all[:, None] @ root_frame_links(hand, np.tile(q, (6, 1))))
   kept = np.array([True, False, True, False, False, False])
   assert np.all(ref[~kept] > 0.002) and np.all(ref[kept] <= TOLERANCE)  # the check's 2 mm fails them

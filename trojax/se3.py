@@ -94,6 +94,21 @@ def quat_to_matrix(q):
   ])
 
 
+def matrix_to_quat(R):
+  """(3,3) -> (4,) wxyz with w >= 0 (MuJoCo's order); Shepperd's method, the four cases
+  computed and the best-conditioned one picked, so it is jit- and vmap-friendly."""
+  tr = R[0, 0] + R[1, 1] + R[2, 2]
+  cands = jnp.stack([
+      jnp.stack([1.0 + tr, R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]),
+      jnp.stack([R[2, 1] - R[1, 2], 1.0 + R[0, 0] - R[1, 1] - R[2, 2], R[0, 1] + R[1, 0], R[0, 2] + R[2, 0]]),
+      jnp.stack([R[0, 2] - R[2, 0], R[0, 1] + R[1, 0], 1.0 - R[0, 0] + R[1, 1] - R[2, 2], R[1, 2] + R[2, 1]]),
+      jnp.stack([R[1, 0] - R[0, 1], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1], 1.0 - R[0, 0] - R[1, 1] + R[2, 2]])])
+  k = jnp.argmax(jnp.stack([tr, R[0, 0], R[1, 1], R[2, 2]]))
+  q = cands[k]
+  q = q / jnp.linalg.norm(q)
+  return q * jnp.where(q[0] < 0, -1.0, 1.0)
+
+
 def matrix_to_6d(R):
   """(...,3,3) -> (...,6): the first two columns, stacked column by column."""
   return jnp.concatenate([R[..., :, 0], R[..., :, 1]], axis=-1)

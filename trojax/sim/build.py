@@ -174,6 +174,11 @@ class _Xml:
   def __init__(self):
     self.assets, self.pairs, self.equalities, self.actuators = [], [], [], []
 
+  def pair(self, a: str, b: str, mu: float, opt: "SimOptions") -> None:
+    """An explicit contact pair (condim 3) with sliding friction mu and the options' solref/solimp."""
+    self.pairs.append(f'<pair geom1="{a}" geom2="{b}" condim="3" friction="{_f(mu, mu, 0.005, 1e-4, 1e-4)}" '
+                      f'solref="{_f(*opt.solref)}" solimp="{_f(*opt.solimp)}"/>')
+
   def mesh(self, name: str, vertices, faces) -> None:
     self.assets.append(f'<mesh name="{name}" vertex="{_f(*np.ravel(vertices))}" '
                        f'face="{" ".join(str(int(i)) for i in np.ravel(faces))}"/>')
@@ -391,16 +396,12 @@ def _env_xml(x: _Xml, scene: Scene, opt: SimOptions) -> list[str]:
 
 
 def _pairs(x: _Xml, hand_geoms, object_geoms, env_geoms, arm: bool, opt: SimOptions) -> None:
-  def pair(a, b, mu):
-    x.pairs.append(f'<pair geom1="{a}" geom2="{b}" condim="3" friction="{_f(mu, mu, 0.005, 1e-4, 1e-4)}" '
-                   f'solref="{_f(*opt.solref)}" solimp="{_f(*opt.solimp)}"/>')
-
   for h in hand_geoms:
     for o in object_geoms:
-      pair(h, o, opt.object_friction)
+      x.pair(h, o, opt.object_friction, opt)
   for e in env_geoms:
     for h in hand_geoms + (["arm"] if arm else []) + object_geoms:
-      pair(h, e, opt.env_friction)
+      x.pair(h, e, opt.env_friction, opt)
 
 
 def mjcf(hand: HandModel, desc: HandDescription, scene: Scene, protocol: str,

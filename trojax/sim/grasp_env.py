@@ -147,11 +147,9 @@ def _mjcf(hand, desc, table, opt: SimOptions) -> str:
   # parked geom with pairs costs as much as the active one (Allegro, CPU: 1.9x per step for 3 kinds).
   present = sorted(set(int(k) for k in table["kind"]))
   obj_geoms = [f"obj_{objects_lib.GRASP_KINDS[k]}" for k in present]
-  mu = opt.object_friction
   for h in hand_geoms:
     for o in obj_geoms:
-      x.pairs.append(f'<pair geom1="{h}" geom2="{o}" condim="3" friction="{_f(mu, mu, 0.005, 1e-4, 1e-4)}" '
-                     f'solref="{_f(*opt.solref)}" solimp="{_f(*opt.solimp)}"/>')
+      x.pair(h, o, opt.object_friction, opt)
   P = hand.T_root_palm
   wrist = (['<joint name="wrist_x" type="slide" axis="1 0 0"/>', '<joint name="wrist_y" type="slide" axis="0 1 0"/>',
             '<joint name="wrist_z" type="slide" axis="0 0 1"/>']
@@ -332,7 +330,7 @@ class GraspEnv(_env_base()):
     T_root_obj = se3.inverse(t["T_object_root"][o, a])
     qpos = self._d0.qpos.at[jnp.asarray(self._q_adr)].set(jnp.asarray(self._q_open, jnp.float32))
     qpos = qpos.at[self._obj_q:self._obj_q + 3].set(T_root_obj[:3, 3])
-    qpos = qpos.at[self._obj_q + 3:self._obj_q + 7].set(_mat_to_quat(T_root_obj[:3, :3]))
+    qpos = qpos.at[self._obj_q + 3:self._obj_q + 7].set(se3.matrix_to_quat(T_root_obj[:3, :3]))
     m = self._model(o)
     d = mjx.kinematics(m, self._d0.replace(qpos=qpos))
     up = T_root_obj[:3, 2]
@@ -349,8 +347,6 @@ class GraspEnv(_env_base()):
     return State(pipeline_state=d, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
 
   def step(self, state, action):
-    from mujoco import mjx
-
     info, d = state.info, state.pipeline_state
     o, t = info["object"], info["t"]
     J = self._J
@@ -477,16 +473,3 @@ def _perpendicular(v, up):
   v = v - jnp.dot(v, up) * up
   return v / jnp.maximum(jnp.linalg.norm(v), 1e-6)
 
-
-def _mat_to_quat(R):
-  """(3,3) -> (4,) wxyz, Shepperd's method branch-free (jnp.select over the four cases)."""
-  tr = R[0, 0] + R[1, 1] + R[2, 2]
-  cands = jnp.stack([
-      jnp.stack([1.0 + tr, R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]),
-      jnp.stack([R[2, 1] - R[1, 2], 1.0 + R[0, 0] - R[1, 1] - R[2, 2], R[0, 1] + R[1, 0], R[0, 2] + R[2, 0]]),
-      jnp.stack([R[0, 2] - R[2, 0], R[0, 1] + R[1, 0], 1.0 - R[0, 0] + R[1, 1] - R[2, 2], R[1, 2] + R[2, 1]]),
-      jnp.stack([R[1, 0] - R[0, 1], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1], 1.0 - R[0, 0] - R[1, 1] + R[2, 2]])])
-  k = jnp.argmax(jnp.stack([tr, R[0, 0], R[1, 1], R[2, 2]]))
-  q = cands[k]
-  q = q / jnp.linalg.norm(q)
-  return q * jnp.where(q[0] < 0, -1.0, 1.0)

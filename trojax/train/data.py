@@ -55,7 +55,6 @@ def check_batch(batch: dict, rows: int) -> None:
 def open_source(cfg, *, global_batch: int, process_index: int = 0, process_count: int = 1) -> BatchSource:
   """The source a TrainConfig asks for: `data.dir` (issue 5's dataset) or the synthetic one."""
   if cfg.data.dir is not None:
-    from trojax import data as dataset
     from trojax.scene.scene import NUM_ENV_POINTS, NUM_OBJECT_POINTS
 
     if (cfg.data.object_points, cfg.data.env_points) != (NUM_OBJECT_POINTS, NUM_ENV_POINTS):

@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 from trojax.errors import TrojaxError
 from trojax.model import params as model_params
