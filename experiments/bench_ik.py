@@ -2,8 +2,9 @@
 
   python experiments/bench_ik.py [--hands allegro shadow] [--batches 1 64 1024 4096] [--scipy]
 
-Milliseconds per call of `retarget_batch` (B grasps x 8 seeds, 20 LM iterations, float32, jit)
-on the default jax device, and the accuracy reached (median position error on exact targets).
+Milliseconds per call of `retarget_batch` (B grasps x 8 seeds, `--iterations` LM iterations, 20
+by default, float32, jit) on the default jax device, and the accuracy reached: the median position
+error on exact targets, and on targets with 5 mm of Gaussian noise (what fewer iterations cost).
 `--scipy` also times scipy.optimize.least_squares (TRF, float64, exact Jacobian from jax, one start
 per grasp) per grasp on the CPU and reports it scaled to the batch. Target on one H100: 1024 x 8
 in under 15 ms.
@@ -46,7 +47,9 @@ def trojax_ms(hand, batch: int, seeds: int, iterations: int, solver: str):
   res.q.block_until_ready()
   compile_s = time.perf_counter() - t0
   ms = 1e3 * benchlib.median_seconds(lambda: f(tgt, jax.random.key(1)).q.block_until_ready(), repeats=5)
-  return ms, compile_s, float(np.median(np.asarray(res.position_error)))
+  noise = jax.random.normal(jax.random.key(2), tgt[..., :3, 3].shape, tgt.dtype) * 0.005
+  noisy = f(tgt.at[..., :3, 3].add(noise), jax.random.key(3)).position_error
+  return ms, compile_s, float(np.median(np.asarray(res.position_error))), float(np.median(np.asarray(noisy)))
 
 
 def scipy_ms_per_grasp(hand, n: int = 8) -> float:
@@ -79,7 +82,8 @@ def main(argv=None) -> None:
   p.add_argument("--hands", nargs="+", default=["allegro", "shadow"])
   p.add_argument("--batches", nargs="+", type=int, default=[1, 64, 1024, 4096])
   p.add_argument("--seeds", type=int, default=8)
-  p.add_argument("--iterations", type=int, default=20, help="LM iterations per seed")
+  p.add_argument("--iterations", nargs="+", type=int, default=[20],
+                 help="LM iterations per seed to compare (the first is trojax's default)")
   p.add_argument("--solvers", nargs="+", default=["lu"], choices=ik.LINEAR_SOLVERS,
                  help="LM step linear solvers to compare (the first is trojax's default)")
   p.add_argument("--scipy", action="store_true")
@@ -90,14 +94,15 @@ def main(argv=None) -> None:
     ref = scipy_ms_per_grasp(hand) if args.scipy else None
     for b in args.batches:
       for solver in args.solvers:
-        ms, compile_s, err = trojax_ms(hand, b, args.seeds, args.iterations, solver)
-        rows.append([name, hand.num_joints, b, args.seeds, solver, ms, 1e3 * b / ms, compile_s,
-                     err * 1e3, "-" if ref is None else ref * b])
-        print(rows[-1], flush=True)
-  text = benchlib.table(["hand", "J", "grasps", "seeds", "solver", "trojax ms", "grasps/s", "compile s",
-                         "median err mm", "scipy ms (1 start, CPU, x batch)"], rows)
+        for it in args.iterations:
+          ms, compile_s, err, noisy = trojax_ms(hand, b, args.seeds, it, solver)
+          rows.append([name, hand.num_joints, b, args.seeds, solver, it, ms, 1e3 * b / ms, compile_s,
+                       err * 1e3, noisy * 1e3, "-" if ref is None else ref * b])
+          print(rows[-1], flush=True)
+  text = benchlib.table(["hand", "J", "grasps", "seeds", "solver", "LM iters", "trojax ms", "grasps/s", "compile s",
+                         "median err mm", "noisy err mm", "scipy ms (1 start, CPU, x batch)"], rows)
   benchlib.record(f"IK retargeting ({benchlib.device_name()})", text +
-                  f"\n\n{args.iterations} LM iterations, float32, all seeds in one vmapped program; median of repeated calls.")
+                  "\n\nFloat32, all seeds in one vmapped program; median of repeated calls.")
 
 
 if __name__ == "__main__":

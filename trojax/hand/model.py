@@ -129,10 +129,39 @@ def joint_values(hand: HandModel, q):
   return jnp.asarray(hand.multiplier, q.dtype) * q_ext[src] + jnp.asarray(hand.offset, q.dtype) * (src >= 0)
 
 
-def _motion(kind: int, axis, value):
-  if kind == REVOLUTE:
-    return se3.make(se3.rot_axis_angle(axis, value), jnp.zeros(3, value.dtype))
-  return se3.translation(axis * value)
+def _local_transforms(hand: HandModel, values):
+  """(L,) joint values -> (L,4,4) T_parent_link = origin @ motion @ post, all links at once."""
+  dtype = values.dtype
+  axis = jnp.asarray(hand.axis, dtype)
+  kind = np.asarray(hand.kind)
+  # A fixed link gets angle 0 and shift 0, i.e. the identity motion (Rodrigues needs no unit axis
+  # at angle 0), so one vectorised formula covers every kind.
+  R = jax.vmap(se3.rot_axis_angle)(axis, values * (kind == REVOLUTE))
+  t = axis * (values * (kind == PRISMATIC))[:, None]
+  motion = jax.vmap(se3.make)(R, t)
+  origin, post = jnp.asarray(hand.origin, dtype), jnp.asarray(hand.post, dtype)
+  return _compose(_compose(origin, motion), post)
+
+
+def _compose(A, B):
+  """(...,4,4) @ (...,4,4) as a broadcast product and sum: tiny matrices, so an elementwise
+  fusion beats a batched GEMM call per tree level on the GPU."""
+  return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+
+
+def _levels(hand: HandModel) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+  """Links grouped by depth: per level the link indices and each one's parent's position in the
+  previous level, and where each link ends up in the concatenation of all levels."""
+  depth = np.zeros(hand.num_links, int)
+  for i in range(1, hand.num_links):
+    depth[i] = depth[hand.parent[i]] + 1
+  links = [np.flatnonzero(depth == d) for d in range(depth.max() + 1)]
+  position = np.zeros(hand.num_links, int)
+  for level in links:
+    position[level] = np.arange(len(level))
+  parents = [position[np.asarray(hand.parent)[level]] for level in links[1:]]
+  order = np.argsort(np.concatenate(links), kind="stable")
+  return links, parents, order
 
 
 def check_inputs(hand: HandModel, T_world_root, q) -> None:
@@ -154,21 +183,22 @@ def forward_kinematics(hand: HandModel, T_world_root, q):
 
 def link_and_joint_frames(hand: HandModel, T_world_root, q):
   """(4,4), (J,) -> (L,4,4) T_world_link and (L,4,4) T_world_joint (the frame each link's joint
-  moves about, before its motion; the root's is its own frame). IK's Jacobian needs the second."""
+  moves about, before its motion; the root's is its own frame). IK's Jacobian needs the second.
+
+  Every link's local transform is computed at once; the chain then takes one batched compose per
+  tree level (depth ~6 for a five-finger hand) instead of one per link, which is what a GPU pays
+  for in IK's inner loop.
+  """
   check_inputs(hand, T_world_root, q)
   q = jnp.asarray(q)
   dtype = jnp.result_type(q.dtype, jnp.asarray(T_world_root).dtype)
   q, T_world_root = q.astype(dtype), jnp.asarray(T_world_root, dtype)
-  values = joint_values(hand, q)
-  origin, post, axis = (jnp.asarray(a, dtype) for a in (hand.origin, hand.post, hand.axis))
-  T, T_joint = [T_world_root], [T_world_root]
-  for i in range(1, hand.num_links):
-    T_world_joint = T[hand.parent[i]] @ origin[i]
-    T_world_link = T_world_joint
-    if hand.kind[i] != FIXED:
-      T_world_link = T_world_link @ _motion(hand.kind[i], axis[i], values[i])
-    if hand.has_post[i]:
-      T_world_link = T_world_link @ post[i]
-    T.append(T_world_link)
-    T_joint.append(T_world_joint)
-  return jnp.stack(T), jnp.stack(T_joint)
+  local = _local_transforms(hand, joint_values(hand, q))
+  links, parents, order = _levels(hand)
+  T = [T_world_root[None]]
+  for level, parent in zip(links[1:], parents):
+    T.append(_compose(T[-1][parent], local[level]))
+  T_world_link = jnp.concatenate(T)[order]
+  T_parent = T_world_link[np.maximum(np.asarray(hand.parent), 0)]
+  T_world_joint = _compose(T_parent, jnp.asarray(hand.origin, dtype)).at[0].set(T_world_root)
+  return T_world_link, T_world_joint
