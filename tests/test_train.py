@@ -197,6 +197,30 @@ def test_time_limit_stops_with_a_checkpoint_and_resumes_exactly(uninterrupted, t
     small(time_limit_s=-1.0)
 
 
+def test_an_evaluation_that_spends_the_budget_ends_the_call_there(tmp_path, monkeypatch):
+  """The clock stands still while training and jumps 100 s in the evaluation at step 2: the run
+  stops at step 2 with a checkpoint and one evaluation, not one step and a second evaluation later."""
+  from trojax.train import loop
+
+  now = [0.0]
+  monkeypatch.setattr(loop.time, "monotonic", lambda: now[0])
+  calls = []
+
+  def evaluator(params, step):
+    calls.append(step)
+    now[0] += 100.0
+    return {"success_rate": 0.5}
+
+  cfg = small(steps=4, time_limit_s=50.0, eval=dataclasses.replace(small().eval, every=2),
+              checkpoint=dataclasses.replace(small().checkpoint, every=3))
+  cut = train(cfg, tmp_path, evaluator=evaluator)
+  assert calls == [2] and cut.step == 2 and cut.checkpoint.name == "step_000000002"
+  log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+  (ev,) = [r for r in log if r["kind"] == "eval"]
+  assert ev["step"] == 2 and ev["eval_s"] == 100.0 and all("elapsed_s" in r for r in log)
+  assert "time limit" in log[-1]["message"]
+
+
 class Planted:
   """A source that replaces the object cloud of chosen batches with NaN."""
 

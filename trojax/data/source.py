@@ -17,6 +17,10 @@ Each example (trojax.train.data.FIELDS):
                                   by the same program) and T_world_root is applied in float64,
                                   as trojax.train.synthetic does
   bps, centroid, radius, pos, kin (float32), mask (bool)   the hand's graph-link features
+
+The link poses of the first `LINK_CACHE_ROWS` rows a source meets are kept: the per-example FK
+call (~90 us of jax dispatch on the CPU) was most of a batch's cost, and a small dataset is
+revisited every epoch. The cached value is the very array the FK made, so nothing changes but time.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from trojax.hand.model import forward_kinematics
 from trojax.scene.scene import NUM_ENV_POINTS, NUM_OBJECT_POINTS
 
 _EYE = np.eye(4, dtype=np.float32)
+LINK_CACHE_ROWS = 1 << 16  # (25,4,4) float32 per row: ~100 MB at most
 
 
 @functools.lru_cache(maxsize=1)
@@ -98,6 +103,7 @@ class DatasetSource:
     self.fingerprint = dataset.fingerprint()
     self._perm = (-1, None)
     self._next = 0
+    self._links: dict[int, np.ndarray] = {}  # row -> T_world_link (module docstring)
 
   def row(self, j: int) -> int:
     """The view's row that is example j of the stream."""
@@ -116,8 +122,16 @@ class DatasetSource:
     if obj.shape != (NUM_OBJECT_POINTS, 3) or env.shape != (NUM_ENV_POINTS, 3):
       raise TrojaxError(f"{a.shard}: row {a.row}: rebuilt clouds have shapes {obj.shape}, "
                         f"{env.shape}; training needs ({NUM_OBJECT_POINTS}, 3), ({NUM_ENV_POINTS}, 3)")
-    return {"object_points": obj, "env_points": env,
-            "T_world_link": hand.T_world_link(a.T_world_root, a.q), **hand.links}
+    return {"object_points": obj, "env_points": env, "T_world_link": self._link_poses(i, a, hand),
+            **hand.links}
+
+  def _link_poses(self, i: int, a, hand: HandLinks) -> np.ndarray:
+    T = self._links.get(i)
+    if T is None:
+      T = hand.T_world_link(a.T_world_root, a.q)
+      if len(self._links) < LINK_CACHE_ROWS:
+        self._links[i] = T
+    return T
 
   def next_batch(self) -> dict[str, np.ndarray]:
     start = self._next + self.first_row

@@ -3,7 +3,8 @@
 Every `log.every` steps (and at the last) one line `{"kind": "train", "step", "loss", "lr", "grad_norm",
 "samples_per_s", "skipped", ...}` (loss and the stage's metrics averaged over the finite steps
 since the last line; lr and grad norm of the last step), and events as their own lines
-(`"kind": "eval" | "checkpoint" | "start" | "note"`). Only process 0 writes.
+(`"kind": "eval" | "checkpoint" | "start" | "note"`). Every line carries `"elapsed_s"`, seconds
+since this call's logger started, so a reader can see where the time went. Only process 0 writes.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ class Logger:
     self._sums: dict[str, float] = {}
     self._finite = 0
     self._t, self._since = time.perf_counter(), 0
+    self._t0 = self._t
     self.bar = None
     if enabled and progress:
       from tqdm.auto import tqdm
@@ -44,6 +46,7 @@ class Logger:
 
   def _write(self, record: dict) -> None:
     if self.enabled:
+      record["elapsed_s"] = round(time.perf_counter() - self._t0, 3)
       with open(self.path, "a") as f:
         f.write(json.dumps(record) + "\n")
 

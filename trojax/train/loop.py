@@ -144,7 +144,9 @@ class _Run:
   def evaluate(self, state, s: int) -> None:
     if self.evaluator is None or not self.lead:
       return
-    self.logger.event("eval", step=s + 1, **self.evaluator(state.params, s + 1))
+    t = time.monotonic()
+    result = self.evaluator(state.params, s + 1)
+    self.logger.event("eval", step=s + 1, **result, eval_s=round(time.monotonic() - t, 3))
 
 
 def _due(every: int, s: int, last: int) -> bool:
@@ -181,7 +183,8 @@ def _steps(run: _Run, feed, state, start: int):
     pending = (s, metrics)
     ckpt_due, eval_due = _due(cfg.checkpoint.every, s, cfg.steps), _due(cfg.eval.every, s, cfg.steps)
     # The budget ends a call as the last step would; `--resume` picks up from its checkpoint.
-    out_of_time = cfg.time_limit_s > 0 and time.monotonic() - t0 > cfg.time_limit_s
+    over = lambda: cfg.time_limit_s > 0 and time.monotonic() - t0 > cfg.time_limit_s
+    out_of_time = over()
     ckpt_due, eval_due = ckpt_due or out_of_time, eval_due or (out_of_time and cfg.eval.every > 0)
     if ckpt_due or eval_due:
       run.record(*pending)
@@ -190,6 +193,12 @@ def _steps(run: _Run, feed, state, start: int):
         run.save(state, s, feed.position())
       if eval_due:
         run.evaluate(state, s)
+      if eval_due and not out_of_time and over():
+        # This very evaluation spent the budget (a first one compiles its scenes): stop here
+        # rather than train one more step only to evaluate again.
+        out_of_time = True
+        if not ckpt_due:
+          run.save(state, s, feed.position())
     if out_of_time:
       run.logger.event("note", step=s + 1, message=f"time limit of {cfg.time_limit_s:g} s reached: "
                        f"stopped at step {s + 1} of {cfg.steps}; --resume continues")
