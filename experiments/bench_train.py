@@ -95,8 +95,11 @@ def main(argv=None) -> int:
           ["loss first -> last", f"{losses[0]} -> {losses[-1]}"]]
   for e in _records(out / "diffusion", "eval"):
     div = "n/a: fewer than 2 successes in a scene" if e.get("diversity") is None else f"{e['diversity']:.4g}"
+    ref = "" if e.get("data_success_rate") is None else f", the scenes' own data {e['data_success_rate']:.3f}"
+    fails = ", ".join(f"{k[5:]} {v}" for k, v in e.items() if k.startswith("fail_"))
     rows.append([f"held-out success @ step {e['step']}",
-                 f"{e['success_rate']:.3f} of {e['grasps']} (diversity {div})"])
+                 f"{e['success_rate']:.3f} of {e['grasps']} (diversity {div}{ref}; failures: "
+                 f"{fails or 'none'}; {e.get('eval_s', float('nan')):.0f} s)"])
   if a.export:
     path = checkpoint.export(res.checkpoint, a.export)
     rows.append(["exported bf16 parameters, bytes", _size(path)])

@@ -45,6 +45,30 @@ def test_recovers_exact_targets(name):
   np.testing.assert_allclose(recomputed, err, atol=1e-6)
 
 
+def test_returned_wrist_poses_are_rigid_even_for_wild_targets():
+  """Targets that are no link poses at all (random 3x4 blocks, up to 1e9 m) still give wrist
+  poses the grasp check accepts: orthonormal rotations with det +1."""
+  hand = hand_of("allegro")
+  rng = np.random.default_rng(3)
+  f = jax.jit(lambda t, k: ik.retarget_batch(hand, t, jnp.ones(hand.num_links, bool), key=k))
+  for scale in (1e-6, 1.0, 1e3, 1e9):
+    tgt = np.tile(np.eye(4, dtype=np.float32), (16, hand.num_links, 1, 1))
+    tgt[..., :3, :] = rng.normal(size=(16, hand.num_links, 3, 4)) * scale
+    R = np.asarray(f(jnp.asarray(tgt), jax.random.key(0)).T_world_root[:, :3, :3], np.float64)
+    assert np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max() < 1e-5, scale
+    assert np.all(np.linalg.det(R) > 0), scale
+
+
+def test_projection_to_rotations():
+  """ik._rigid leaves a rotation as it is and makes a perturbed one orthonormal, close by."""
+  R = Rotation.random(32, random_state=4).as_matrix().astype(np.float32)
+  np.testing.assert_allclose(np.asarray(ik._rigid(jnp.asarray(R))), R, atol=1e-6)
+  noisy = R + np.random.default_rng(4).normal(scale=1e-2, size=R.shape).astype(np.float32)
+  P = np.asarray(ik._rigid(jnp.asarray(noisy)), np.float64)
+  assert np.abs(P @ np.swapaxes(P, 1, 2) - np.eye(3)).max() < 1e-5
+  assert np.all(np.linalg.det(P) > 0) and np.abs(P - R).max() < 0.1
+
+
 class ScipyReference:
   """float64 bounded least squares over (rotvec, t, q) from several starts (scipy's TRF)."""
 

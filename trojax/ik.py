@@ -57,8 +57,18 @@ def rigid_fit(src, dst, w):
   U, _, Vt = jnp.linalg.svd(H)
   d = jnp.sign(jnp.linalg.det(Vt.T @ U.T))
   D = jnp.diag(jnp.array([1.0, 1.0, 1.0], src.dtype).at[2].set(d))
-  R = Vt.T @ D @ U.T
+  R = _rigid(Vt.T @ D @ U.T)
   return se3.make(R, cd - R @ cs)
+
+
+def _rigid(R):
+  """(...,3,3) -> the same rotations made orthonormal (Gram–Schmidt on the first two columns).
+
+  A wrist rotation is a float32 product of an SVD and 20 LM increments; on an H100 an evaluation
+  of an early checkpoint returned one that was off by more than 1e-3, which the grasp check
+  rightly refuses. Projecting the seed and the result makes every returned pose a rigid transform.
+  """
+  return se3.matrix_from_6d(se3.matrix_to_6d(R))
 
 
 def _residual(hand, T_world_root, q, target, mask, orientation_weight: float):
@@ -220,6 +230,7 @@ def retarget(hand: HandModel, T_world_link_target, link_mask, *, key, num_seeds:
   solve = functools.partial(_solve_one, hand, target=target, mask=mask, iterations=iterations,
                             orientation_weight=orientation_weight, linear_solver=linear_solver)
   T, q = jax.vmap(lambda t, qq: solve((t, qq)))(T0, q0)
+  T = T.at[:, :3, :3].set(_rigid(T[:, :3, :3]))
   err = jax.vmap(_mean_error, in_axes=(None, 0, 0, None, None))(hand, T, q, target, mask)
   best = jnp.argmin(err)
   return IKResult(T[best], q[best], err[best], err)

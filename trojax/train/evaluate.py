@@ -108,7 +108,10 @@ class MJXEvaluator:
   one per scene, rebuilds each scene, samples `eval.grasps` grasps with `trojax.sample` and runs
   the clutter protocol (trojax.sim.check): success rate over all grasps, T(R,O)'s diversity
   (trojax.sim.metrics.diversity_std) over each scene's successful ones, averaged (NaN when no
-  scene has two), and the failure reasons. Each scene compiles its own simulation once; later evaluations reuse it.
+  scene has two), the failure reasons, and `data_success_rate`: the same check of those scenes' own
+  dataset grasps (computed once; eval.data_reference), the rate a model that reproduced its data
+  would reach. Each
+  scene compiles its own simulation once; later evaluations reuse it.
   """
 
   def __init__(self, cfg):
@@ -120,21 +123,35 @@ class MJXEvaluator:
     if len(held) == 0:
       raise TrojaxError(f"eval.kind=mjx: no held-out annotations in {cfg.data.dir}; set data.held_out "
                         f"or data.held_out_fraction")
-    seen, picks = set(), []
+    scenes: dict[int, list] = {}
     for i in range(len(held)):
       a = held[i]
-      if a.scene_id not in seen:
-        seen.add(a.scene_id)
-        picks.append(a)
-      if len(picks) >= cfg.eval.scenes:
-        break
-    self.items = [(a.scene(), a.hand_model(), a.target_id) for a in picks]
+      if a.scene_id in scenes or len(scenes) < cfg.eval.scenes:
+        scenes.setdefault(a.scene_id, []).append(a)
     self.grasps, self.ik_seeds = cfg.eval.grasps, cfg.eval.ik_seeds
+    self.items = [(a[0].scene(), a[0].hand_model(), a[0].target_id) for a in scenes.values()]
+    # The scenes' own dataset grasps (at most `grasps` each), checked once the same way: the rate
+    # a model that reproduced its data exactly would reach, i.e. what success_rate is read against.
+    self.references = [a[: self.grasps] for a in scenes.values()]
+    self.data_reference, self.data_success_rate = cfg.eval.data_reference, None
     self.key = jax.random.key(cfg.seed + 2)
+
+  def _check(self, scene, hand, T, q):
+    from trojax.sim.check import check_grasps
+
+    # batch_size = grasps: the reference and the samples share one compiled program per scene.
+    return check_grasps(hand, scene, T, np.clip(q, hand.lower, hand.upper), protocol="clutter",
+                        options=_eval_sim(), batch_size=self.grasps)
+
+  def _data_success_rate(self) -> float:
+    ok = [np.asarray(self._check(scene, hand, np.stack([a.T_world_root for a in refs]),
+                                 np.stack([a.q for a in refs])).success)
+          for (scene, hand, _), refs in zip(self.items, self.references)]
+    return float(np.concatenate(ok).mean())
 
   def __call__(self, params: Params, step: int) -> dict[str, float]:
     import trojax
-    from trojax.sim.check import REASONS, check_grasps
+    from trojax.sim.check import REASONS
     from trojax.sim.metrics import diversity_std
 
     params = _local(params)
@@ -146,8 +163,7 @@ class MJXEvaluator:
       ok = np.all(np.isfinite(T), axis=(1, 2)) & np.all(np.isfinite(q), axis=1)
       s = np.zeros(len(T), bool)
       if ok.any():
-        rep = check_grasps(hand, scene, T[ok], np.clip(q[ok], hand.lower, hand.upper), protocol="clutter",
-                           options=_eval_sim())
+        rep = self._check(scene, hand, T[ok], q[ok])
         s[ok] = np.asarray(rep.success)
         reasons += np.bincount(np.asarray(rep.reason), minlength=len(REASONS))
         T_all.append(T[ok][s[ok]])
@@ -159,6 +175,10 @@ class MJXEvaluator:
     div = [diversity_std(T, q) for T, q in zip(T_all, q_all) if len(T) >= 2]
     out["diversity"] = float(np.mean(div)) if div else float("nan")
     out.update({f"fail_{n}": int(c) for n, c in zip(REASONS, reasons) if n != "success" and c})
+    if self.data_reference:
+      if self.data_success_rate is None:
+        self.data_success_rate = self._data_success_rate()
+      out["data_success_rate"] = self.data_success_rate
     return out
 
 

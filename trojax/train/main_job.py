@@ -67,7 +67,8 @@ def run(out, *, progress: bool = True) -> dict:
   dm = train(dm_cfg, out / "diffusion", resume=(out / "diffusion" / "checkpoints").exists())
   times["diffusion_s"] = time.perf_counter() - t0
   t0 = time.perf_counter()
-  ev_cfg = dataclasses.replace(dm_cfg, eval=dataclasses.replace(base.eval, kind="mjx", scenes=2, grasps=8))
+  ev_cfg = dataclasses.replace(dm_cfg, eval=dataclasses.replace(base.eval, kind="mjx", scenes=2, grasps=8,
+                                                               data_reference=False))
   print(f"[4/4] sampling {ev_cfg.eval.grasps} grasps in each of {ev_cfg.eval.scenes} held-out scenes "
         f"({', '.join(HELD_OUT)}), MJX clutter check")
   metrics = MJXEvaluator(ev_cfg)(dm.params, dm.step)
