@@ -1,0 +1,60 @@
+"""The MJX evaluation hook on a dataset folder: held-out scenes, sampled grasps, the data's own rate.
+
+The dataset is one held-out tabletop scene whose four rows are the simulator tests' hand-made
+grasps of a box (tests/simref.py): closed until contact, fingers open, 20 cm back, 1.5 cm into the
+table. The clutter protocol's own outcomes for them are known (tests/test_sim.py: success,
+not_lifted, not_lifted, penetration_env), so `data_success_rate` must be 1/4; a row of another
+object keeps the training split non-empty.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+
+import trojax
+from trojax.data import objects, schema
+from trojax.scene.scene import EnvSpec
+from trojax.train import config as config_lib
+from trojax.train.evaluate import make
+
+from simref import box_grasp
+
+HAND = "procedural:1"
+
+
+def _row(g, T_root, q, target_id, scene_id):
+  D = np.full(5, 0.5)
+  return dict(target_id=target_id, T_world_object=g["T_obj"], scene_type="table",
+              scene_dims=EnvSpec("table").dims, obstacles=[], cloud_seed=7, scene_id=scene_id,
+              hand=HAND, grasp_type=0, T_world_root=T_root, q=q, D_obj=D[0], D_env_prox=D[1],
+              D_env_enc=D[2], D_env=D[3], D_avg=D[4])
+
+
+def test_mjx_evaluator_reports_the_datas_own_success_rate(tmp_path):
+  g = box_grasp(HAND)
+  hand = g["hand"]
+  away = g["T_root"].copy()
+  away[:3, 3] -= 0.2 * (g["T_root"] @ hand.T_root_palm)[:3, 2]
+  sunk = g["T_root"].copy()
+  sunk[2, 3] -= 0.015
+  held = [_row(g, T, q, g["object_id"], 1) for T, q in
+          [(g["T_root"], g["q"]), (g["T_root"], hand.rest), (away, g["q"]), (sunk, g["q"])]]
+  other = _row(g, g["T_root"], g["q"], objects.TINY[0], 2)
+  assert objects.TINY[0] != g["object_id"]
+  trojax.data.write_shard(tmp_path / "a.npz", schema.pack_rows(held + [other]))
+
+  base = config_lib.preset("tiny")
+  cfg = dataclasses.replace(
+      base, data=dataclasses.replace(base.data, dir=str(tmp_path), held_out=(g["object_id"],)),
+      eval=dataclasses.replace(base.eval, every=1, kind="mjx", scenes=1, grasps=4, ik_seeds=2))
+  evaluator = make(cfg)
+  params = trojax.model.init(cfg.model_config(), key=jax.random.key(0))
+  out = evaluator(params, 1)
+  assert out["data_success_rate"] == 0.25
+  assert out["grasps"] == 4 and 0.0 <= out["success_rate"] <= 1.0
+  fails = sum(v for k, v in out.items() if k.startswith("fail_"))
+  assert fails + round(4 * out["success_rate"]) <= 4  # reasons only for grasps that were checked
+  assert np.isnan(out["diversity"]) or out["diversity"] >= 0
