@@ -110,8 +110,7 @@ class MJXEvaluator:
   (trojax.sim.metrics.diversity_std) over each scene's successful ones, averaged (NaN when no
   scene has two), the failure reasons, and `data_success_rate`: the same check of those scenes' own
   dataset grasps (computed once; eval.data_reference), the rate a model that reproduced its data
-  would reach. Each
-  scene compiles its own simulation once; later evaluations reuse it.
+  would reach. Each scene compiles its own simulation once; later evaluations reuse it.
   """
 
   def __init__(self, cfg):

@@ -174,6 +174,7 @@ def _steps(run: _Run, feed, state, start: int):
   step_fn = step_lib.compiled(cfg.stage, cfg.adamw(), mesh)
   rows = cfg.batch_per_device * shard.local_devices(mesh)
   pending, t0 = None, time.monotonic()
+  over = lambda: cfg.time_limit_s > 0 and time.monotonic() - t0 > cfg.time_limit_s
   for s in range(start, cfg.steps):
     batch = feed.next_batch()
     data.check_batch(batch, rows)
@@ -183,7 +184,6 @@ def _steps(run: _Run, feed, state, start: int):
     pending = (s, metrics)
     ckpt_due, eval_due = _due(cfg.checkpoint.every, s, cfg.steps), _due(cfg.eval.every, s, cfg.steps)
     # The budget ends a call as the last step would; `--resume` picks up from its checkpoint.
-    over = lambda: cfg.time_limit_s > 0 and time.monotonic() - t0 > cfg.time_limit_s
     out_of_time = over()
     ckpt_due, eval_due = ckpt_due or out_of_time, eval_due or (out_of_time and cfg.eval.every > 0)
     if ckpt_due or eval_due:
@@ -193,7 +193,7 @@ def _steps(run: _Run, feed, state, start: int):
         run.save(state, s, feed.position())
       if eval_due:
         run.evaluate(state, s)
-      if eval_due and not out_of_time and over():
+      if eval_due and not out_of_time and s + 1 < cfg.steps and over():
         # This very evaluation spent the budget (a first one compiles its scenes): stop here
         # rather than train one more step only to evaluate again.
         out_of_time = True
