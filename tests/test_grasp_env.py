@@ -159,13 +159,16 @@ def test_open_hand_drops_the_object_and_a_closing_hand_can_hold_it(env, fns):
 # --------------------------------------------------------------------------- a short PPO run
 
 
-def test_short_ppo_run_improves_return_and_saves_valid_grasps():
-  """Ten iterations on a box: the mean return rises and every saved grasp is a rigid wrist pose
-  with q in the limits. (The force check of issue 4 does not yet hold these grasps: reopening
-  and reclosing the fingers without the grasping phase's soft fixture kicks the light object
-  away; see the issue notes.)"""
+def test_short_ppo_run_improves_return_and_saves_grasps_that_hold_the_force_check():
+  """Ten iterations on a box: the mean return rises, and the grasps kept are rigid wrist poses with
+  q in the limits that hold under the force protocol. They were validated in C MuJoCo (float64,
+  floating.holds); here MJX (float32, the compiled path every trojax number comes from) checks them
+  again, an implementation of the protocol independent of the host loop."""
   from trojax.data import ppo
   from trojax.data.floating import FloatingConfig, floating_grasps
+  from trojax.data.objects import scene_object
+  from trojax.scene import Scene
+  from trojax.sim import check_grasps
 
   hand = load_hand(HAND)
   cfg = FloatingConfig(iterations=10, seed=0,
@@ -175,7 +178,7 @@ def test_short_ppo_run_improves_return_and_saves_valid_grasps():
   ret = np.array([h["episode_return"] for h in g.history])
   assert np.isfinite(ret).all()
   assert ret[-3:].mean() > ret[:3].mean() + 0.2, ret
-  assert len(g.q) >= 4
+  assert 1 <= len(g.q) <= g.saved_by_object.sum()
   R = g.T_object_root[:, :3, :3]
   np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
   assert (g.q >= hand.lower - 1e-9).all() and (g.q <= hand.upper + 1e-9).all()
@@ -183,3 +186,10 @@ def test_short_ppo_run_improves_return_and_saves_valid_grasps():
   palm = g.T_object_root @ np.asarray(hand.T_root_palm)
   centre_in_palm = np.einsum("gji,gj->gi", palm[:, :3, :3], -palm[:, :3, 3])
   assert (centre_in_palm[:, 2] > 0).mean() >= 0.75
+  k = min(4, len(g.q))
+  rep = check_grasps(hand, Scene.single(scene_object(BOX)), g.T_object_root[:k], g.q[:k], protocol="force")
+  # At least 3 of 4: a free object reclosed on is chaotic enough that float32 and float64 part on
+  # a marginal grasp (seen: 3 of 4). Unvalidated saves hold about 1 in 8 (trojax.data.floating),
+  # which would pass this with a chance under 1%.
+  assert np.asarray(rep.success).sum() >= 3 * k / 4, rep.summary()
+  assert (np.asarray(rep.penetration_object) <= 0.005 + 1e-3).all()

@@ -15,7 +15,8 @@ from trojax import assets
 from trojax.hand.library import load_description
 from trojax.scene import Scene, box, random_hull
 from trojax.sim import (REASONS, build_sim, check_grasps, closing_signs, diversity_pca, diversity_std,
-                        mjcf, protocol_targets, reference_check)
+                        mjcf, protocol_targets, reference_check,
+                        reference_check_grasps)
 from trojax.sim.build import fit_primitive
 from trojax.sim.check import (DISPLACED, NOT_LIFTED, PENETRATION_ENV, SUCCESS, MAX_PEN_ENV)
 from trojax.sim.grasps import close_until_contact, procedural_box_grasp
@@ -96,6 +97,11 @@ def test_c_mujoco_reference_agrees(setup, force, clutter):
       ref = reference_check(sim, signs, setup["T"][g], setup["q"][g])
       assert ref["reason"] == int(report.reason[g]), (protocol, g, ref)
       assert ref["penetration_object"] == pytest.approx(float(report.penetration_object[g]), abs=1e-3)
+    # The batched host entry point: the same reports, as a GraspReport.
+    batch = reference_check_grasps(hand, scene, setup["T"][:2], setup["q"][:2], protocol=protocol)
+    np.testing.assert_array_equal(batch.reason, np.asarray(report.reason)[:2])
+    np.testing.assert_array_equal(batch.success, np.asarray(report.success)[:2])
+    np.testing.assert_allclose(batch.penetration_object, np.asarray(report.penetration_object)[:2], atol=1e-3)
 
 
 def test_mjcf_frames_match_forward_kinematics():

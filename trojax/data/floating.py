@@ -4,9 +4,10 @@ subset, grasp type).
 `floating_grasps` trains trojax's PPO (trojax.data.ppo) on trojax.sim.grasp_env.GraspEnv. A
 reward hook inside the jitted iteration adds the diversity bonus (trojax.data.rewards) and saves
 every training episode that succeeded into a ring buffer (SAVE_CAPACITY): the wrist pose
-relative to the object when grasping ended, the joint values then, the object and the
-iteration. Saving from the training rollouts, as the supplementary's pipeline does, costs no
-second compiled program.
+relative to the object after lifting (trojax.sim.grasp_env.SAVE_STEP), the joint values then,
+the object and the iteration. Saving from the training rollouts, as the supplementary's pipeline
+does, costs no second compiled program. The saved grasps are then validated (`holds`: the force
+protocol in C MuJoCo, FloatingConfig.validate) and only those that hold are returned.
 
 Object difficulty input (D_obj): for each object, the PPO iteration at which the policy first
 reached SUCCESS_HALF = 50% success on it, measured over a window of the last WINDOW iterations'
@@ -41,6 +42,9 @@ class FloatingConfig:
                                      learning_rate=1e-3, entropy_coef=1e-3, discount=0.97)
   save_capacity: int = SAVE_CAPACITY
   seed: int = 0
+  # Keep only the grasps that `holds` (the force protocol and the clutter protocol's object
+  # penetration limit): the env's own success rule lets weak grasps through.
+  validate: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +61,7 @@ class FloatingGrasps:
   budget: int  # iterations trained
   success_rate: np.ndarray  # (O,) over the last WINDOW training iterations
   history: list  # PPO metrics per iteration (host)
+  saved_by_object: np.ndarray  # (O,) int: episodes saved before validation (the rows kept are fewer)
 
 
 def _steps_to_half(history: list, num_objects: int) -> list:
@@ -121,12 +126,39 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
   obj = np.asarray(ring["object"])[filled].astype(np.int64)
   T = _orthonormalise(np.asarray(ring["T_object_root"])[filled])
   q = np.clip(np.asarray(ring["q"], np.float64)[filled], hand.lower, hand.upper)
+  saved = np.bincount(obj, minlength=O)
+  if cfg.validate and len(q):
+    keep = holds(hand, object_ids, obj, T, q, progress=progress)
+    obj, T, q = obj[keep], T[keep], q[keep]
   last = history[-min(WINDOW, len(history)):]
   succ = sum(np.asarray(h["terminal_sum/success_by_object"]) for h in last)
   eps = sum(np.asarray(h["terminal_sum/episodes_by_object"]) for h in last)
   rate = np.asarray(succ, np.float64) / np.maximum(np.asarray(eps, np.float64), 1)
   return FloatingGrasps(hand.name, grasp_type, tuple(object_ids), obj, T, q,
-                        tuple(_steps_to_half(history, O)), len(history), rate, history)
+                        tuple(_steps_to_half(history, O)), len(history), rate, history, saved)
+
+
+def holds(hand, object_ids, object_index, T_object_root, q, *, progress: bool = False) -> np.ndarray:
+  """(G,) bool: the grasp passes the force protocol with its object alone (C MuJoCo, which needs no
+  compile: tens of milliseconds a grasp) and penetrates it by at most the clutter protocol's
+  limit, so that a grasp kept can pass both checks trojax judges grasps by.
+
+  On the tiny preset's objects (procedural:1, 12 PPO iterations) about one saved episode in eight
+  passes: the env counts a success when the object stays within MAX_SLIP over a short lift, and
+  the protocols reopen the fingers 25% and reclose them onto a free object.
+  """
+  from trojax.data.objects import scene_object
+  from trojax.scene.scene import Scene
+  from trojax.sim.check import MAX_PEN_OBJECT, reference_check_grasps
+
+  ok = np.zeros(len(q), bool)
+  for o, oid in enumerate(object_ids):
+    rows = np.flatnonzero(object_index == o)
+    if rows.size:
+      rep = reference_check_grasps(hand, Scene.single(scene_object(oid)), T_object_root[rows], q[rows],
+                                   protocol="force", progress=progress)
+      ok[rows] = rep.success & (rep.penetration_object <= MAX_PEN_OBJECT)
+  return ok
 
 
 def _orthonormalise(T: np.ndarray) -> np.ndarray:

@@ -5,7 +5,7 @@
 
 Stages (supplementary B.1) and where they live:
   1. floating grasps: one PPO policy per (hand, object subset <= 128, grasp type),
-     trojax.data.floating on trojax.sim.grasp_env;
+     trojax.data.floating on trojax.sim.grasp_env, kept when they hold the force check;
   2. tabletop filtering: resting poses dropped in MJX, every floating grasp carried into them,
      those through the table dropped, trojax.data.tabletop;
   3. clutter: a table, shelf or box scene per group of grasps with 15-25 obstacles settled
@@ -57,6 +57,7 @@ class GenerateConfig:
   # Subsets of one primitive kind each: the grasp env then lists contact pairs for that kind only
   # (1.9x cheaper steps), at one policy (one compile) per kind present.
   group_by_kind: bool = False
+  validate: bool = True  # keep the stage-1 grasps that hold the force check (floating.holds)
 
 
 PRESETS = {
@@ -104,7 +105,8 @@ def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...],
       if not path.exists():
         name = f"floating/{hand_name}/{t}/{k}"
         fc = FloatingConfig(iterations=cfg.iterations, seed=unit_seed(cfg.seed, name) % (2**31),
-                            ppo=dataclasses.replace(FloatingConfig().ppo, num_envs=cfg.num_envs))
+                            ppo=dataclasses.replace(FloatingConfig().ppo, num_envs=cfg.num_envs),
+                            validate=cfg.validate)
         if progress:
           print(f"stage 1: {hand_name} {t} grasps on {len(sub)} objects, {cfg.iterations} PPO iterations")
         g = floating_grasps(hand, sub, t, fc, progress=progress)
@@ -113,7 +115,7 @@ def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...],
                           for h in g.history], np.float64)
         _save_npz(path, object_ids=np.array(sub), object_index=g.object_index, T_object_root=g.T_object_root,
                   q=g.q, steps_to_half=steps, budget=np.int64(g.budget), success_rate=g.success_rate,
-                  curve=curve)
+                  curve=curve, saved_by_object=g.saved_by_object)
       with np.load(path) as z:
         results[t].append({k: z[k] for k in z.files})
   return results
@@ -141,13 +143,15 @@ def _save_npz(path: Path, **arrays) -> None:
 
 def _per_object(results: dict, ids: tuple[str, ...]) -> dict:
   """{object id: {type: (T_object_root (G,4,4), q (G,J)), 'steps': {type: int|None}, 'budget'}}."""
-  out = {i: {"grasps": {}, "steps": {}, "budget": 0} for i in ids}
+  out = {i: {"grasps": {}, "saved": 0, "steps": {}, "budget": 0} for i in ids}
   for t, parts in results.items():
     for p in parts:
       sub = [str(s) for s in p["object_ids"]]
       for k, oid in enumerate(sub):
         sel = p["object_index"] == k
         out[oid]["grasps"][t] = (p["T_object_root"][sel], p["q"][sel])
+        # Episodes saved before validation (stage-1 files from before it: the rows themselves).
+        out[oid]["saved"] += int(p["saved_by_object"][k]) if "saved_by_object" in p else int(sel.sum())
         s = int(p["steps_to_half"][k])
         out[oid]["steps"][t] = None if s < 0 else s
         out[oid]["budget"] = max(out[oid]["budget"], int(p["budget"]))
@@ -167,7 +171,7 @@ def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: s
 
   hand = load_hand(hand_name)
   rng = np.random.default_rng(unit_seed(cfg.seed, name))
-  counts = {"floating": 0, "tabletop_candidates": 0, "tabletop": 0, "clutter_tried": 0, "clutter": 0,
+  counts = {"floating_saved": floating.get("saved", 0), "floating": 0, "tabletop_candidates": 0, "tabletop": 0, "clutter_tried": 0, "clutter": 0,
             "obstacles_kept": 0}
   T_or, qs, types = [], [], []
   for t, (T, q) in sorted(floating["grasps"].items()):
@@ -188,6 +192,8 @@ def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: s
   pick = rng.permutation(len(tab))[:cfg.tabletop_per_object]
   steps = (floating["steps"].get("power"), floating["steps"].get("precision"))
   rows = []
+  # A group shares its environment and obstacle ids; each row is a scene of its own (the target
+  # in its own resting pose, obstacles settled around it), hence its own scene_id.
   for g0 in range(0, len(pick), cfg.scene_group):
     grp = pick[g0:g0 + cfg.scene_group]
     kind = KINDS[int(rng.integers(len(KINDS)))]
@@ -208,7 +214,7 @@ def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: s
                        T_world_root=cs.T_world_root, q=np.clip(cs.q, hand.lower, hand.upper),
                        D_obj=d["D_obj"], D_env_prox=d["D_env_prox"], D_env_enc=d["D_env_enc"],
                        D_env=d["D_env"], D_avg=d["D_avg"], cloud_seed=cloud_seed,
-                       scene_id=unit_seed(cfg.seed, f"{name}/{g0}") % (2**62)))
+                       scene_id=unit_seed(cfg.seed, f"{name}/{g0}/{j}") % (2**62)))
   return (schema.pack_rows(rows) if rows else None), counts
 
 
@@ -302,6 +308,7 @@ def _summary(cfg, out: Path, manifest: dict, per_hand: dict, times: dict) -> dic
   rows = sum(u["rows"] or 0 for u in manifest["units"])
   finished = sum(bool(u["done"]) for u in manifest["units"])
   yields = {
+      "floating (hold the force check / saved)": stages.get("floating", 0) / max(stages.get("floating_saved", 0), 1),
       "tabletop (kept / grasps x poses)": stages.get("tabletop", 0) / max(stages.get("tabletop_candidates", 0), 1),
       "clutter (scenes / grasps tried)": stages.get("clutter", 0) / max(stages.get("clutter_tried", 0), 1),
   }

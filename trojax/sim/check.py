@@ -112,17 +112,7 @@ def check_grasps(hand, scene: Scene, T_world_root, q, *, protocol: str = "force"
   batch_size: grasps per compiled call (the last chunk is padded); one compile per size.
   signs: (J,) closing directions overriding trojax.sim.closing.closing_signs(hand).
   """
-  hand = _hand(hand)
-  if protocol not in PROTOCOLS:
-    raise TrojaxError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
-  if not isinstance(scene, Scene):
-    raise TrojaxError(f"scene: expected a trojax.Scene, got {type(scene).__name__}")
-  scene.require_geometry("the simulated grasp check")
-  if protocol == "clutter" and scene.env.kind == "none" and not scene.obstacles:
-    raise TrojaxError("scene: protocol='clutter' needs an environment (Scene.tabletop or "
-                      "Scene.make(env=...)); use protocol='force' for a lone object")
-  T, qs = _check_grasps_input(hand, T_world_root, q)
-  signs = _default_signs(hand) if signs is None else _check_signs(hand, signs)
+  hand, T, qs, signs = _inputs(hand, scene, T_world_root, q, protocol, signs)
   runner = _runner(hand, description, scene, protocol, options or SimOptions(), signs)
   G = T.shape[0]
   chunk = int(batch_size) if batch_size else min(4096, 1 << (G - 1).bit_length())
@@ -135,6 +125,42 @@ def check_grasps(hand, scene: Scene, T_world_root, q, *, protocol: str = "force"
     outs.append(runner(pos[idx], quat[idx], qs[idx]))
   report = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x)[:G], *outs)
   return report
+
+
+def reference_check_grasps(hand, scene: Scene, T_world_root, q, *, protocol: str = "force",
+                           signs=None, options: SimOptions | None = None, description=None,
+                           progress: bool = False) -> GraspReport:
+  """check_grasps in C MuJoCo (float64), one grasp after another on the host (reference_check).
+
+  Nothing to compile, so on a CPU this is the fast way to check a few hundred grasps (a force
+  check of procedural:1 on a primitive takes tens of milliseconds, where the MJX program takes
+  minutes to compile and run), and the independent reference the MJX path is held to.
+  """
+  from tqdm import tqdm
+
+  hand, T, qs, signs = _inputs(hand, scene, T_world_root, q, protocol, signs)
+  sim = build_sim(hand, _description(hand, description), scene, protocol, options or SimOptions())
+  rows = [reference_check(sim, signs, T[g], qs[g])
+          for g in tqdm(range(len(T)), desc=f"{protocol} check (C MuJoCo)", disable=not progress)]
+  col = lambda k, dt: np.array([r[k] for r in rows], dt)
+  return GraspReport(col("success", bool), col("displacement", np.float64), col("penetration_object", np.float64),
+                     col("penetration_env", np.float64), col("contacts", np.int64), col("reason", np.int64))
+
+
+def _inputs(hand, scene, T_world_root, q, protocol, signs):
+  """The argument checks both entry points share -> (HandModel, T (G,4,4), q (G,J), signs (J,))."""
+  hand = _hand(hand)
+  if protocol not in PROTOCOLS:
+    raise TrojaxError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
+  if not isinstance(scene, Scene):
+    raise TrojaxError(f"scene: expected a trojax.Scene, got {type(scene).__name__}")
+  scene.require_geometry("the simulated grasp check")
+  if protocol == "clutter" and scene.env.kind == "none" and not scene.obstacles:
+    raise TrojaxError("scene: protocol='clutter' needs an environment (Scene.tabletop or "
+                      "Scene.make(env=...)); use protocol='force' for a lone object")
+  T, qs = _check_grasps_input(hand, T_world_root, q)
+  signs = _default_signs(hand) if signs is None else _check_signs(hand, signs)
+  return hand, T, qs, signs
 
 
 def _hand(hand) -> HandModel:

@@ -34,7 +34,8 @@ at mid-range +- half their range), then LIFT_STEPS of lifting: fingers hold thei
 rises LIFT_HEIGHT along +up, the weight acts, and for the last PUSH_STEPS a push of PUSH x m g
 pulls sideways (a random direction perpendicular to up). Success: the object's centre, in the
 root frame, ends within MAX_SLIP of where it was when grasping ended, and it rose at least half
-the lift. The grasp saved is the state when grasping ended: T_object_root and the joint values.
+the lift. The grasp saved is the state at the end of lifting, before the push (SAVE_STEP): T_object_root
+and the joint values, the fingers settled on the object against its weight.
 
 The closing schedule is the grasp prior that makes a short PPO run useful: closing every finger
 on it with the wrist still already holds about a third of the tiny set's objects (procedural:1),
@@ -68,6 +69,12 @@ LIFT_STEPS = 6
 PUSH_STEPS = 3
 LIFT_HEIGHT = 0.04  # m
 PUSH = 0.5  # x the object's weight
+# The grasp saved: the state after lifting, before the push. At the end of grasping the fingers
+# are still closing onto their targets (3-8 mm short of the object for procedural:1), and that
+# snapshot, reopened and reclosed by the force protocol, held 14 of 181 tiny-preset grasps (C
+# MuJoCo); the lifted state, settled against the weight, held 31 of 183 (23 also within the
+# clutter protocol's 5 mm object penetration); the state after the push 38 of 179 (15).
+SAVE_STEP = GRASP_STEPS + LIFT_STEPS - PUSH_STEPS - 1
 MAX_SLIP = 0.02  # m
 WRIST_SCALE = (0.004, 0.004, 0.004, 0.04, 0.04, 0.04)  # m, rad per control step at |action| = 1
 WRIST_RANGE = (0.10, 0.10, 0.10, 0.8, 0.8, 0.8)
@@ -373,17 +380,19 @@ class GraspEnv(_env_base()):
     d = _substeps(m, d, target, force, damp, self._obj_body, self._obj_v)
     quant = self._quantities(d, o)
     info = dict(info, t=t + 1, target=target)
-    # End of grasping: record the grasp and the references the lifting phase is judged against.
+    # End of grasping: the references the lifting phase is judged against; at SAVE_STEP, the grasp.
     end_grasp = t == GRASP_STEPS - 1
+    save_now = t == SAVE_STEP
     T_world_obj, T_world_root = quant["T_world_obj"], quant["T_world_root"]
     T_object_root = se3.inverse(T_world_obj) @ T_world_root
     q_now = jnp.clip(d.qpos[jnp.asarray(self._q_adr)], lo, hi)
     feat = rewards.grasp_feature(T_object_root @ jnp.asarray(self.hand.T_root_palm, jnp.float32),
                                  self._q_norm(q_now), tab["radius"][o])
     sel = lambda new, old: jnp.where(end_grasp, new, old)
+    saved = lambda new, old: jnp.where(save_now, new, old)
     info.update(ref=sel(quant["obj_in_root"], info["ref"]), rise_ref=sel(T_world_obj[:3, 3], info["rise_ref"]),
-                lift_base=sel(wrist[:3], info["lift_base"]), T_object_root=sel(T_object_root, info["T_object_root"]),
-                q_grasp=sel(q_now, info["q_grasp"]), feature=sel(feat, info["feature"]))
+                lift_base=sel(wrist[:3], info["lift_base"]), T_object_root=saved(T_object_root, info["T_object_root"]),
+                q_grasp=saved(q_now, info["q_grasp"]), feature=saved(feat, info["feature"]))
     done = info["t"] >= GRASP_STEPS + LIFT_STEPS
     slip = jnp.linalg.norm(quant["obj_in_root"] - info["ref"])
     rise = jnp.dot(T_world_obj[:3, 3] - info["rise_ref"], info["up"])

@@ -49,7 +49,7 @@ class EvalConfig:
   scenes: int = 4  # held-out synthetic scenes per hand
   grasps: int = 8  # grasps sampled per scene
   ik_seeds: int = 8  # IK initialisations per grasp (supplementary C)
-  data_reference: bool = True  # mjx: also check the scenes' own dataset grasps once (data_success_rate)
+  data_reference: bool = True  # mjx: also check held-out dataset grasps once (data_success_rate)
 
 
 @dataclasses.dataclass(frozen=True)

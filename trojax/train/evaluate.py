@@ -108,9 +108,12 @@ class MJXEvaluator:
   one per scene, rebuilds each scene, samples `eval.grasps` grasps with `trojax.sample` and runs
   the clutter protocol (trojax.sim.check): success rate over all grasps, T(R,O)'s diversity
   (trojax.sim.metrics.diversity_std) over each scene's successful ones, averaged (NaN when no
-  scene has two), the failure reasons, and `data_success_rate`: the same check of those scenes' own
-  dataset grasps (computed once; eval.data_reference), the rate a model that reproduced its data
-  would reach. Each scene compiles its own simulation once; later evaluations reuse it.
+  scene has two), the failure reasons, and `data_success_rate`: the same protocol and options on
+  the first scenes x grasps held-out annotations, each in its own scene (computed once;
+  eval.data_reference), the rate a model that reproduced its data would reach. Each sampled scene
+  compiles its own simulation once; later evaluations reuse it. The reference runs in C MuJoCo
+  (trojax.sim.check.reference_check_grasps), which needs no compile: every annotation is a scene
+  of its own (its target's resting pose), and an MJX program per annotation would cost minutes.
   """
 
   def __init__(self, cfg):
@@ -122,31 +125,33 @@ class MJXEvaluator:
     if len(held) == 0:
       raise TrojaxError(f"eval.kind=mjx: no held-out annotations in {cfg.data.dir}; set data.held_out "
                         f"or data.held_out_fraction")
-    scenes: dict[int, list] = {}
+    scenes: dict[int, object] = {}
     for i in range(len(held)):
-      a = held[i]
-      if a.scene_id in scenes or len(scenes) < cfg.eval.scenes:
-        scenes.setdefault(a.scene_id, []).append(a)
+      if len(scenes) < cfg.eval.scenes:
+        scenes.setdefault(held[i].scene_id, held[i])
     self.grasps, self.ik_seeds = cfg.eval.grasps, cfg.eval.ik_seeds
-    self.items = [(a[0].scene(), a[0].hand_model(), a[0].target_id) for a in scenes.values()]
-    # The scenes' own dataset grasps (at most `grasps` each), checked once the same way: the rate
-    # a model that reproduced its data exactly would reach, i.e. what success_rate is read against.
-    self.references = [a[: self.grasps] for a in scenes.values()]
+    self.items = [(a.scene(), a.hand_model(), a.target_id) for a in scenes.values()]
+    self.references = [held[i] for i in range(min(len(held), cfg.eval.scenes * cfg.eval.grasps))]
     self.data_reference, self.data_success_rate = cfg.eval.data_reference, None
     self.key = jax.random.key(cfg.seed + 2)
 
   def _check(self, scene, hand, T, q):
     from trojax.sim.check import check_grasps
 
-    # batch_size = grasps: the reference and the samples share one compiled program per scene.
+    # batch_size = grasps: one compiled program per scene, whatever the count of finite samples.
     return check_grasps(hand, scene, T, np.clip(q, hand.lower, hand.upper), protocol="clutter",
                         options=_eval_sim(), batch_size=self.grasps)
 
   def _data_success_rate(self) -> float:
-    ok = [np.asarray(self._check(scene, hand, np.stack([a.T_world_root for a in refs]),
-                                 np.stack([a.q for a in refs])).success)
-          for (scene, hand, _), refs in zip(self.items, self.references)]
-    return float(np.concatenate(ok).mean())
+    from trojax.sim.check import reference_check_grasps
+
+    ok = []
+    for a in self.references:
+      hand = a.hand_model()
+      rep = reference_check_grasps(hand, a.scene(), a.T_world_root[None], np.clip(a.q, hand.lower, hand.upper)[None],
+                                   protocol="clutter", options=_eval_sim())
+      ok.append(bool(rep.success[0]))
+    return float(np.mean(ok))
 
   def __call__(self, params: Params, step: int) -> dict[str, float]:
     import trojax

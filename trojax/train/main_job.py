@@ -67,8 +67,7 @@ def run(out, *, progress: bool = True) -> dict:
   dm = train(dm_cfg, out / "diffusion", resume=(out / "diffusion" / "checkpoints").exists())
   times["diffusion_s"] = time.perf_counter() - t0
   t0 = time.perf_counter()
-  ev_cfg = dataclasses.replace(dm_cfg, eval=dataclasses.replace(base.eval, kind="mjx", scenes=2, grasps=8,
-                                                               data_reference=False))
+  ev_cfg = dataclasses.replace(dm_cfg, eval=dataclasses.replace(base.eval, kind="mjx", scenes=2, grasps=8))
   print(f"[4/4] sampling {ev_cfg.eval.grasps} grasps in each of {ev_cfg.eval.scenes} held-out scenes "
         f"({', '.join(HELD_OUT)}), MJX clutter check")
   metrics = MJXEvaluator(ev_cfg)(dm.params, dm.step)
@@ -77,6 +76,7 @@ def run(out, *, progress: bool = True) -> dict:
             "checkpoint": str(dm.checkpoint)}
   (out / "main_job.json").write_text(json.dumps(result, indent=1))
   print(f"\nheld-out success rate {metrics['success_rate']:.1%} over {metrics['grasps']} grasps, "
-        f"diversity {metrics['diversity']:.3g}; " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
+        f"diversity {metrics['diversity']:.3g} (the held-out data's own grasps: "
+        f"{metrics['data_success_rate']:.1%}); " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
   print(f"checkpoint: {dm.checkpoint} (trojax.load_checkpoint); summary: {out / 'main_job.json'}")
   return result
