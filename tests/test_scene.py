@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 import trojax
-from trojax import assets
 from trojax.scene import (DENSITY, MAX_HULL_VERTICES, EnvSpec, Scene, box, capsule, collision_shapes,
                           cylinder, hull_vertices, library_mesh, make_object, mass_properties, normalize,
                           random_hull, sphere)
@@ -133,8 +132,8 @@ def test_bad_inputs_raise():
     collision_shapes(random_hull(seed=0), decomposition="vhacd")
 
 
-@pytest.mark.skipif(not assets.is_cached("pybullet_random"), reason="pybullet_random not fetched")
 def test_library_blob_is_in_range_and_hulled():
+  """A real object mesh, fetched (and cached) from pybullet's wheel on first use, like the hands."""
   m = library_mesh("pybullet_random/000")
   assert 0.08 <= max(m.extents) <= 0.14
   o = make_object(m)
