@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import trojax
-from trojax import assets
 from trojax.hand.library import load_description
 from trojax.scene import Scene, box, random_hull
 from trojax.sim import (REASONS, build_sim, check_grasps, closing_signs, diversity_pca, diversity_std,
@@ -236,8 +235,6 @@ _LIBRARY_SIGNS = {
 
 @pytest.mark.parametrize("name", sorted(_LIBRARY_SIGNS))
 def test_library_closing_signs(name):
-  if not assets.is_cached(name):
-    pytest.skip(f"{name} not fetched")
   hand = trojax.load_hand(name)
   signs = dict(zip(hand.joint_names, closing_signs(hand)))
   for joint, s in _LIBRARY_SIGNS[name].items():
