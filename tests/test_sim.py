@@ -180,7 +180,9 @@ def test_evaluator_options_give_the_protocol_outcomes(setup):
   # More hand x obstacle pairs than max_geom_pairs keeps, so the limit is exercised.
   sim = build_sim(hand, setup["desc"], scene, "clutter")
   assert len(sim.hand_geoms) * 8 > 1.5 * _eval_sim().max_geom_pairs
-  exact = check_grasps(hand, scene, setup["T"], setup["q"], protocol="clutter", batch_size=B)
+  # The protocol's outcome from C MuJoCo with every pair and the obstacles' hulls (an MJX run of
+  # that took about 5 of this test's 6 minutes on 2 cores, for the same outcomes).
+  exact = reference_check_grasps(hand, scene, setup["T"], setup["q"], protocol="clutter")
   fast = check_grasps(hand, scene, setup["T"], setup["q"], protocol="clutter", batch_size=B,
                       options=_eval_sim())
   np.testing.assert_array_equal(np.asarray(fast.success), np.asarray(exact.success))
