@@ -9,7 +9,8 @@ Stages (supplementary B.1) and where they live:
   2. tabletop filtering: resting poses dropped in MJX, every floating grasp carried into them,
      those through the table dropped, trojax.data.tabletop;
   3. clutter: a table, shelf or box scene per group of grasps with 15-25 obstacles settled
-     outside the forbidden region, trojax.scene.clutter;
+     outside the forbidden region, trojax.scene.clutter; a row is kept when its grasp passes the
+     clutter check in its scene;
 then the difficulty terms (trojax.scene.difficulty) and one shard per (hand, object).
 
 Resumable: stage 1 writes `DIR/floating/<hand>-<type>-<subset>.npz` atomically and is skipped
@@ -58,13 +59,16 @@ class GenerateConfig:
   # (1.9x cheaper steps), at one policy (one compile) per kind present.
   group_by_kind: bool = False
   validate: bool = True  # keep the stage-1 grasps that hold the force check (floating.holds)
+  # Keep a stage-3 row only if its grasp passes the clutter check in its scene (C MuJoCo, protocol
+  # defaults; about 0.1-0.2 s a row on one CPU core).
+  clutter_check: bool = True
 
 
 PRESETS = {
     # CPU: one procedural three-finger hand, six primitives, power grasps only (a second policy
-    # would compile a second program: minutes on two cores), 8 drops per object.
+    # would compile a second program: minutes on two cores), 16 drops per object.
     "tiny": GenerateConfig(hands=("procedural:1",), objects="tiny", grasp_types=("power",),
-                           iterations=12, num_envs=64, resting_poses=8, floating_per_object=8,
+                           iterations=12, num_envs=128, resting_poses=16, floating_per_object=8,
                            tabletop_per_object=4, scene_group=4, num_obstacles=15,
                            obstacle_pool="primitives"),
     # GPU: four library hands, 128 primitives (5-10 cm), both grasp types.
@@ -171,8 +175,8 @@ def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: s
 
   hand = load_hand(hand_name)
   rng = np.random.default_rng(unit_seed(cfg.seed, name))
-  counts = {"floating_saved": floating.get("saved", 0), "floating": 0, "tabletop_candidates": 0, "tabletop": 0, "clutter_tried": 0, "clutter": 0,
-            "obstacles_kept": 0}
+  counts = {"floating_saved": floating.get("saved", 0), "floating": 0, "tabletop_candidates": 0, "tabletop": 0,
+            "clutter_tried": 0, "clutter_built": 0, "clutter": 0, "obstacles_kept": 0}
   T_or, qs, types = [], [], []
   for t, (T, q) in sorted(floating["grasps"].items()):
     counts["floating"] += len(T)
@@ -204,8 +208,12 @@ def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: s
     for j, cs in enumerate(scenes):
       if cs is None:
         continue
-      cloud_seed = int(rng.integers(2**31))
-      d = scene_difficulty(cs.scene(seed=cloud_seed), steps_to_half=steps, budget=floating["budget"])
+      cloud_seed = int(rng.integers(2**31))  # drawn before the check: the stream never depends on it
+      scene = cs.scene(seed=cloud_seed)
+      counts["clutter_built"] += 1
+      if cfg.clutter_check and not _passes_clutter(hand, scene, cs.T_world_root, cs.q):
+        continue
+      d = scene_difficulty(scene, steps_to_half=steps, budget=floating["budget"])
       counts["clutter"] += 1
       counts["obstacles_kept"] += len(cs.obstacle_ids)
       rows.append(dict(hand=hand_name, grasp_type=int(types[tab.grasp_index[grp[j]]]), target_id=oid,
@@ -216,6 +224,15 @@ def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: s
                        D_env=d["D_env"], D_avg=d["D_avg"], cloud_seed=cloud_seed,
                        scene_id=unit_seed(cfg.seed, f"{name}/{g0}/{j}") % (2**62)))
   return (schema.pack_rows(rows) if rows else None), counts
+
+
+def _passes_clutter(hand, scene, T_world_root, q) -> bool:
+  """The row's grasp passes the clutter protocol in its own scene (C MuJoCo, protocol defaults)."""
+  from trojax.sim.check import reference_check_grasps
+
+  rep = reference_check_grasps(hand, scene, np.asarray(T_world_root)[None],
+                               np.clip(q, hand.lower, hand.upper)[None], protocol="clutter")
+  return bool(rep.success[0])
 
 
 # --------------------------------------------------------------------------- the run
@@ -310,7 +327,8 @@ def _summary(cfg, out: Path, manifest: dict, per_hand: dict, times: dict) -> dic
   yields = {
       "floating (hold the force check / saved)": stages.get("floating", 0) / max(stages.get("floating_saved", 0), 1),
       "tabletop (kept / grasps x poses)": stages.get("tabletop", 0) / max(stages.get("tabletop_candidates", 0), 1),
-      "clutter (scenes / grasps tried)": stages.get("clutter", 0) / max(stages.get("clutter_tried", 0), 1),
+      "clutter (scenes / grasps tried)": stages.get("clutter_built", stages.get("clutter", 0)) / max(stages.get("clutter_tried", 0), 1),
+      "clutter check (pass / scenes)": stages.get("clutter", 0) / max(stages.get("clutter_built", 0), 1),
   }
   wall = sum(times.values())
   return {"annotations": rows, "units_done": finished, "units": len(manifest["units"]), "stages": stages, "yields": yields, "per_unit": per_object,

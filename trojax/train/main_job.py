@@ -5,10 +5,10 @@ End to end on a CPU in minutes, every stage real and small:
      on six primitives, tabletop filtering, cluttered scenes, difficulty);
   2. the VQ-VAE patch encoder on the dataset's clouds (OUT/vqvae);
   3. the tiny denoiser on the dataset's grasps, VQ-VAE frozen (OUT/diffusion);
-  4. grasps sampled (trojax.sample + IK) in held-out scenes of held-out objects (HELD_OUT, never
+  4. grasps sampled (trojax.sample + IK) in held-out scenes of a held-out object (HELD_OUT, never
      trained on), checked in MJX with the clutter protocol; success rate and diversity printed.
 A tiny run shows the pipeline working end to end and how fast each stage is on this machine; its
-success rate is whatever a few hundred steps on a few dozen grasps give (typically low). What a
+success rate is whatever 300 steps on about ten grasps give (typically zero). What a
 GPU run is for: the gpu data preset and the 10M model (README).
 """
 
@@ -19,7 +19,9 @@ import json
 import time
 from pathlib import Path
 
-HELD_OUT = ("sphere:0.038", "box:0.07,0.06,0.045")
+# One held-out object: the tiny preset keeps about ten annotations (only grasps that pass the
+# checks), and a second held-out object would leave the denoiser a handful to train on.
+HELD_OUT = ("sphere:0.038",)
 VQ_STEPS = 100
 DM_STEPS = 300
 
