@@ -146,7 +146,8 @@ def _save_npz(path: Path, **arrays) -> None:
 
 
 def _per_object(results: dict, ids: tuple[str, ...]) -> dict:
-  """{object id: {type: (T_object_root (G,4,4), q (G,J)), 'steps': {type: int|None}, 'budget'}}."""
+  """{object id: {'grasps': {type: (T_object_root (G,4,4), q (G,J))}, 'saved': int, 'steps': {type: int|None},
+  'budget': int}}."""
   out = {i: {"grasps": {}, "saved": 0, "steps": {}, "budget": 0} for i in ids}
   for t, parts in results.items():
     for p in parts:
