@@ -14,8 +14,7 @@ import trojax
 from trojax.hand.library import load_description
 from trojax.scene import Scene, box, random_hull
 from trojax.sim import (REASONS, build_sim, check_grasps, closing_signs, diversity_pca, diversity_std,
-                        mjcf, protocol_targets, reference_check,
-                        reference_check_grasps)
+                        mjcf, protocol_targets, reference_check, reference_check_grasps)
 from trojax.sim.build import fit_primitive
 from trojax.sim.check import (DISPLACED, NOT_LIFTED, PENETRATION_ENV, SUCCESS, MAX_PEN_ENV)
 from trojax.sim.grasps import close_until_contact, procedural_box_grasp
