@@ -1,4 +1,5 @@
-"""trojax.data.generate's bookkeeping: subsets per kind, and a folder resumes only under its config."""
+"""trojax.data.generate's bookkeeping (subsets per kind, a folder resumes only under its config) and
+stage 3's final clutter check."""
 
 from __future__ import annotations
 
@@ -10,6 +11,9 @@ import pytest
 import trojax
 from trojax.data import generate
 from trojax.data.objects import parse
+from trojax.scene import Scene
+
+from simref import box_grasp
 
 IDS = ("box:0.05,0.06,0.07", "sphere:0.03", "box:0.08,0.05,0.05", "capsule:0.02,0.05", "sphere:0.04")
 
@@ -36,3 +40,18 @@ def test_resume_config_check_names_the_field_and_accepts_new_defaults(tmp_path):
     generate._check_config(path, dataclasses.replace(cfg, iterations=3))
   with pytest.raises(trojax.TrojaxError, match="group_by_kind"):
     generate._check_config(path, dataclasses.replace(cfg, group_by_kind=True))
+
+
+def test_stage3_keeps_only_rows_that_pass_the_clutter_check():
+  """The hand-made box grasps of tests/simref.py on a table: closed until contact, fingers open
+  (rest pose), 20 cm back and 1.5 cm into the table. Only the first passes the clutter protocol
+  (tests/test_sim.py checks those outcomes in MJX), so only it may become a row."""
+  g = box_grasp("procedural:1")
+  hand, T = g["hand"], g["T_root"]
+  away, sunk = T.copy(), T.copy()
+  away[:3, 3] -= 0.2 * (T @ hand.T_root_palm)[:3, 2]
+  sunk[2, 3] -= 0.015
+  scene = Scene.make(g["mesh"], g["T_obj"], env="table")
+  kept = [generate._passes_clutter(hand, scene, T_root, q)
+          for T_root, q in [(T, g["q"]), (T, hand.rest), (away, g["q"]), (sunk, g["q"])]]
+  assert kept == [True, False, False, False]
