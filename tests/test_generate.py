@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 import trojax
@@ -55,3 +56,19 @@ def test_stage3_keeps_only_rows_that_pass_the_clutter_check():
   kept = [generate._passes_clutter(hand, scene, T_root, q)
           for T_root, q in [(T, g["q"]), (T, hand.rest), (away, g["q"]), (sunk, g["q"])]]
   assert kept == [True, False, False, False]
+
+
+def test_stage1_files_from_before_validation_are_refused(tmp_path):
+  """A folder whose stage-1 file predates validation (no saved_by_object) would pass the config
+  check (the new fields default to on) and silently feed unvalidated grasps to stages 2-3."""
+  cfg = dataclasses.replace(generate.PRESETS["tiny"], grasp_types=("power",))
+  ids = (IDS[0],)
+  path = generate._floating_path(tmp_path, "procedural:1", "power", 0)
+  generate._save_npz(path, object_ids=np.array(ids), object_index=np.zeros(0, np.int64),
+                     T_object_root=np.zeros((0, 4, 4)), q=np.zeros((0, 9)), steps_to_half=np.array([-1]),
+                     budget=np.int64(12), success_rate=np.zeros(1), curve=np.zeros((12, 3)))
+  with pytest.raises(trojax.TrojaxError, match="before validation"):
+    generate.stage1(cfg, tmp_path, "procedural:1", ids, progress=False)
+  unvalidated = generate.stage1(dataclasses.replace(cfg, validate=False), tmp_path, "procedural:1", ids,
+                                progress=False)
+  assert len(unvalidated["power"]) == 1

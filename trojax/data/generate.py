@@ -121,6 +121,9 @@ def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...],
                   q=g.q, steps_to_half=steps, budget=np.int64(g.budget), success_rate=g.success_rate,
                   curve=curve, saved_by_object=g.saved_by_object)
       with np.load(path) as z:
+        if cfg.validate and "saved_by_object" not in z.files:
+          raise TrojaxError(f"{path}: stage-1 grasps from before validation (no saved_by_object); "
+                            f"generate into a new folder, or set validate=False to use them as they are")
         results[t].append({k: z[k] for k in z.files})
   return results
 
