@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -14,7 +13,6 @@ import numpy as np
 import pytest
 import yourdfpy
 
-import trojax
 from trojax.hand.description import urdf_for_yourdfpy
 from trojax.hand.library import load_description
 from trojax.hand.model import build_hand, forward_kinematics, joint_values
