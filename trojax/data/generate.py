@@ -179,7 +179,7 @@ def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: s
 
   hand = load_hand(hand_name)
   rng = np.random.default_rng(unit_seed(cfg.seed, name))
-  counts = {"floating_saved": floating.get("saved", 0), "floating": 0, "tabletop_candidates": 0, "tabletop": 0,
+  counts = {"floating_saved": floating["saved"], "floating": 0, "tabletop_candidates": 0, "tabletop": 0,
             "clutter_tried": 0, "clutter_built": 0, "clutter": 0, "obstacles_kept": 0}
   T_or, qs, types = [], [], []
   for t, (T, q) in sorted(floating["grasps"].items()):
@@ -234,8 +234,9 @@ def _passes_clutter(hand, scene, T_world_root, q) -> bool:
   """The row's grasp passes the clutter protocol in its own scene (C MuJoCo, protocol defaults)."""
   from trojax.sim.check import reference_check_grasps
 
-  rep = reference_check_grasps(hand, scene, np.asarray(T_world_root)[None],
-                               np.clip(q, hand.lower, hand.upper)[None], protocol="clutter")
+  # q within the limits' rounding tolerance is clipped by the check itself.
+  rep = reference_check_grasps(hand, scene, np.asarray(T_world_root)[None], np.asarray(q)[None],
+                               protocol="clutter")
   return bool(rep.success[0])
 
 

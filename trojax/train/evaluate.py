@@ -145,12 +145,9 @@ class MJXEvaluator:
   def _data_success_rate(self) -> float:
     from trojax.sim.check import reference_check_grasps
 
-    ok = []
-    for a in self.references:
-      hand = a.hand_model()
-      rep = reference_check_grasps(hand, a.scene(), a.T_world_root[None], np.clip(a.q, hand.lower, hand.upper)[None],
-                                   protocol="clutter", options=_eval_sim())
-      ok.append(bool(rep.success[0]))
+    ok = [bool(reference_check_grasps(a.hand_model(), a.scene(), a.T_world_root[None], a.q[None],
+                                      protocol="clutter", options=_eval_sim()).success[0])
+          for a in self.references]
     return float(np.mean(ok))
 
   def __call__(self, params: Params, step: int) -> dict[str, float]:
