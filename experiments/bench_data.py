@@ -30,7 +30,10 @@ def main(argv=None) -> int:
   from trojax.data import load
 
   argv = list(sys.argv[1:] if argv is None else argv)
-  rc = gen.main(argv)
+  try:
+    rc = gen.main(argv)
+  except KeyboardInterrupt:  # stopped from outside (e.g. `timeout -s INT`): record what finished
+    rc = 130
   out = Path(argv[argv.index("--out") + 1])
   s = __import__("json").loads((out / "summary.json").read_text())
   ds = load(out, partial=True)
@@ -38,9 +41,13 @@ def main(argv=None) -> int:
   means = {k: float(np.mean(c[k])) for k in ("D_obj", "D_env", "D_avg")} if len(ds) else {}
   hands = sorted(set(ds.hands)) if len(ds) else []
   objects = len(set(ds.objects)) if len(ds) else 0
+  summed = f" (summed over {s['workers']} workers)" if "workers" in s else ""
   rows = [["annotations", s["annotations"]], ["units done", f"{s['units_done']}/{s['units']}"], ["hands with data", len(hands)], ["objects with data", objects],
-          ["stage 1 s", f"{s['time_s']['stage1_s']:.0f}"], ["stages 2-3 s", f"{s['time_s']['stages23_s']:.0f}"],
+          ["stage 1 s" + summed, f"{s['time_s']['stage1_s']:.0f}"],
+          ["stages 2-3 s" + summed, f"{s['time_s']['stages23_s']:.0f}"],
           ["annotations/hour", f"{s['annotations_per_hour']:.0f}"]]
+  if "wall_s" in s["time_s"]:
+    rows.insert(4, ["wall s", f"{s['time_s']['wall_s']:.0f}"])
   rows += [[f"stage {k}", v] for k, v in s["stages"].items()]
   rows += [[f"yield {k}", f"{v:.1%}"] for k, v in s["yields"].items()]
   rows += [[f"mean {k}", f"{v:.3f}"] for k, v in means.items()]

@@ -535,3 +535,27 @@ def test_importing_trojax_data_loads_no_simulator():
   code = ("import sys, trojax.data; bad = [m for m in ('mujoco', 'brax', 'mujoco.mjx') if m in sys.modules];"
           "assert not bad, bad")
   subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_a_folder_of_dataset_folders_loads_as_their_union(tmp_path, reference):
+  """What `generate --workers` writes: one dataset folder per hand group under OUT."""
+  import shutil
+
+  units = unit_list()
+  shutil.copytree(reference, tmp_path / "a")
+  trojax.data.run_units(tmp_path / "b", units[:2], progress=False)
+  (tmp_path / "summary.json").write_text("{}")  # the parent's own files are not shards
+  both = trojax.data.load(tmp_path)
+  a, b = trojax.data.load(tmp_path / "a"), trojax.data.load(tmp_path / "b")
+  assert len(both) == len(a) + len(b) and len(b) > 0
+  assert_columns_equal(both.select(np.arange(len(a))).columns, a.columns)
+  assert set(both.shards) == set(a.shards) | set(b.shards)
+  # An unfinished member makes the union unfinished, as it would be alone.
+  with pytest.raises(RuntimeError, match="unit 1 dies"):
+    trojax.data.run_units(tmp_path / "c", unit_list(fail_at=1), progress=False)
+  with pytest.raises(TrojaxError, match="c: dataset unfinished"):
+    trojax.data.load(tmp_path)
+  assert len(trojax.data.load(tmp_path, partial=True)) == len(both) + 3
+  (tmp_path / "empty").mkdir()
+  with pytest.raises(TrojaxError, match="empty: no manifest.json, no .npz shards and no dataset folders"):
+    trojax.data.load(tmp_path / "empty")

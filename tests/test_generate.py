@@ -72,3 +72,40 @@ def test_stage1_files_from_before_validation_are_refused(tmp_path):
   unvalidated = generate.stage1(dataclasses.replace(cfg, validate=False), tmp_path, "procedural:1", ids,
                                 progress=False)
   assert len(unvalidated["power"]) == 1
+
+
+def test_workers_split_hands_and_spell_out_the_whole_configuration(tmp_path):
+  from trojax.data import workers
+
+  hands = ("allegro", "barrett", "schunk_svh", "shadow", "procedural:1")
+  parts = workers.groups(hands, 2)
+  assert parts == [("allegro", "schunk_svh", "procedural:1"), ("barrett", "shadow")]
+  assert workers.groups(hands, 9) == [(h,) for h in hands]
+  with pytest.raises(trojax.TrojaxError, match="--workers 0"):
+    workers.groups(hands, 0)
+  cfg, a = generate.parse_args(["--preset", "gpu", "--out", "x", "--objects", "gpu[:5]", "--iterations", "3",
+                                "--num-envs", "64", "--seed", "7", "--grasp-types", "precision", "--workers", "2"])
+  assert a.workers == 2
+  for g in parts:
+    argv = workers.child_argv(cfg, "gpu", tmp_path, g, budget_s=60.0)
+    assert argv[1:3] == ["-m", "trojax.data.generate"]
+    child, b = generate.parse_args(argv[3:])
+    # The child runs the parent's configuration on its own hands, into its own folder.
+    assert child == dataclasses.replace(cfg, hands=g)
+    assert b.out == str(tmp_path / workers.folder_name(g)) and b.budget == 60.0 and b.workers == 1
+
+
+def test_workers_summaries_merge_counts_and_recompute_yields():
+  from trojax.data import workers
+
+  def summary(rows, saved, kept, t1):
+    stages = {"floating_saved": saved, "floating": kept, "clutter_built": 4, "clutter": rows}
+    return {"annotations": rows, "units_done": 2, "units": 3, "stages": stages, "per_unit": {f"h{rows}/o": {}},
+            "time_s": {"stage1_s": t1, "stages23_s": 1.0}}
+
+  m = workers.merge([summary(3, 10, 2, 5.0), summary(1, 30, 2, 7.0)], 36.0, ("a", "b"), "gpu")
+  assert m["annotations"] == 4 and m["units_done"] == 4 and m["units"] == 6 and m["workers"] == 2
+  assert m["stages"]["floating_saved"] == 40 and m["yields"]["floating (hold the force check / saved)"] == 0.1
+  assert m["yields"]["clutter check (pass / scenes)"] == 0.5
+  assert m["time_s"] == {"stage1_s": 12.0, "stages23_s": 2.0, "wall_s": 36.0}
+  assert m["annotations_per_hour"] == 400.0 and set(m["per_unit"]) == {"h3/o", "h1/o"}

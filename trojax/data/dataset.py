@@ -1,7 +1,7 @@
 """`trojax.data.load`: a shard or a dataset folder as a sequence of grasp annotations.
 
 `load(path)` reads one shard file or a folder of them (through its manifest.json when there is
-one, else every `*.npz` but the cloud caches), validating each (schema, checksums, values,
+one, else every `*.npz` but the cloud caches; a folder of such folders is their union), validating each (schema, checksums, values,
 trojax.data.shards) and the manifest (every unit finished, digests as recorded); an unfinished
 folder is an error unless `partial=True`. Errors name the file, the field and the row.
 
@@ -337,11 +337,22 @@ def cloud_cache_path(shard_path) -> Path:
 
 
 def _folder_shards(folder: Path, partial: bool) -> tuple[list[Path], dict[Path, str]]:
-  """The shard files of a folder, and the digests its manifest records."""
+  """The shard files of a folder, and the digests its manifest records. A folder with neither
+  manifest nor shards of its own but dataset folders inside (what `generate --workers` writes:
+  one per hand) is their union, in name order."""
   if not (folder / shards.MANIFEST).exists():
     files = sorted(p for p in folder.glob("*.npz") if not p.name.endswith(CLOUD_SUFFIX))
+    subs = sorted(p for p in folder.iterdir() if (p / shards.MANIFEST).is_file())
+    if not files and subs:
+      files, recorded = [], {}
+      for sub in subs:
+        f, r = _folder_shards(sub, partial)
+        files += f
+        recorded.update(r)
+      return files, recorded
     if not files:
-      raise TrojaxError(f"{folder}: no manifest.json and no .npz shards; not a trojax dataset folder")
+      raise TrojaxError(f"{folder}: no manifest.json, no .npz shards and no dataset folders inside; "
+                        f"not a trojax dataset folder")
     return files, {}
   m = shards.read_manifest(folder)
   pending = [u["name"] for u in m["units"] if not u.get("done")]

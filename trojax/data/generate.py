@@ -2,6 +2,7 @@
 
   python -m trojax.data.generate --preset tiny --out DIR            (CPU, a few minutes)
   python -m trojax.data.generate --preset gpu --out DIR [--hand allegro,barrett] [--objects 'gpu[:64]']
+                                 [--workers 4]   (one process per hand: trojax.data.workers)
 
 Stages (supplementary B.1) and where they live:
   1. floating grasps: one PPO policy per (hand, object subset <= 128, grasp type),
@@ -71,10 +72,12 @@ PRESETS = {
                            iterations=12, num_envs=128, resting_poses=16, floating_per_object=8,
                            tabletop_per_object=4, scene_group=4, num_obstacles=15,
                            obstacle_pool="primitives"),
-    # GPU: four library hands, 128 primitives (5-10 cm), both grasp types.
+    # GPU: four library hands, 128 primitives (5-10 cm), both grasp types. Mixed-kind subsets:
+    # one policy (one compile) per hand and type; on the H100 a policy's compile cost more than
+    # the 1.9x cheaper steps of one-kind subsets saved (docs/BENCHMARKS.md, data generation).
     "gpu": GenerateConfig(hands=("allegro", "barrett", "schunk_svh", "shadow"), objects="gpu",
                           iterations=16, num_envs=512, resting_poses=128, floating_per_object=16,
-                          tabletop_per_object=16, scene_group=16, group_by_kind=True),
+                          tabletop_per_object=16, scene_group=16),
 }
 
 
@@ -329,16 +332,20 @@ def _summary(cfg, out: Path, manifest: dict, per_hand: dict, times: dict) -> dic
                              "clutter": u["rows"] or 0}
   rows = sum(u["rows"] or 0 for u in manifest["units"])
   finished = sum(bool(u["done"]) for u in manifest["units"])
-  yields = {
+  wall = sum(times.values())
+  return {"annotations": rows, "units_done": finished, "units": len(manifest["units"]), "stages": stages,
+          "yields": _yields(stages), "per_unit": per_object,
+          "time_s": times, "annotations_per_hour": rows / max(wall, 1e-9) * 3600.0,
+          "hands": list(cfg.hands), "objects": cfg.objects}
+
+
+def _yields(stages: dict) -> dict:
+  return {
       "floating (hold the force check / saved)": stages.get("floating", 0) / max(stages.get("floating_saved", 0), 1),
       "tabletop (kept / grasps x poses)": stages.get("tabletop", 0) / max(stages.get("tabletop_candidates", 0), 1),
       "clutter (scenes / grasps tried)": stages.get("clutter_built", stages.get("clutter", 0)) / max(stages.get("clutter_tried", 0), 1),
       "clutter check (pass / scenes)": stages.get("clutter", 0) / max(stages.get("clutter_built", 0), 1),
   }
-  wall = sum(times.values())
-  return {"annotations": rows, "units_done": finished, "units": len(manifest["units"]), "stages": stages, "yields": yields, "per_unit": per_object,
-          "time_s": times, "annotations_per_hour": rows / max(wall, 1e-9) * 3600.0,
-          "hands": list(cfg.hands), "objects": cfg.objects}
 
 
 def _histograms(out: Path) -> None:
@@ -366,11 +373,13 @@ def _print_summary(s: dict) -> None:
   for k, v in s["per_unit"].items():
     print(f"    {k}: {v['floating']} -> {v['tabletop']} -> {v['clutter']}")
   t = s["time_s"]
-  print(f"  time: stage 1 {t['stage1_s']:.0f} s, stages 2-3 {t['stages23_s']:.0f} s; "
+  wall = f"wall {t['wall_s']:.0f} s over {s['workers']} workers; summed: " if "wall_s" in t else ""
+  print(f"  time: {wall}stage 1 {t['stage1_s']:.0f} s, stages 2-3 {t['stages23_s']:.0f} s; "
         f"{s['annotations_per_hour']:.0f} annotations/hour")
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> tuple[GenerateConfig, argparse.Namespace]:
+  """The command line -> (the preset with its overrides, the parsed arguments)."""
   p = argparse.ArgumentParser(prog="python -m trojax.data.generate", description=__doc__.split("\n")[0])
   p.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
   p.add_argument("--out", required=True, help="dataset folder (created; resumed when it exists)")
@@ -382,6 +391,8 @@ def main(argv=None) -> int:
   p.add_argument("--budget", type=float, help="seconds: start no unit after this (resume later)")
   p.add_argument("--num-envs", type=int, help="PPO environments (default: the preset's)")
   p.add_argument("--grasp-types", help="comma-separated subset of power,precision (default: the preset's)")
+  p.add_argument("--workers", type=int, default=1, help="processes, each on its share of the hands, "
+                 "into OUT/<hands>/ (trojax.data.workers; load(OUT) reads them all)")
   a = p.parse_args(argv)
   cfg = PRESETS[a.preset]
   over = {}
@@ -397,7 +408,13 @@ def main(argv=None) -> int:
     over["num_envs"] = a.num_envs
   if a.grasp_types:
     over["grasp_types"] = tuple(t.strip() for t in a.grasp_types.split(",") if t.strip())
-  cfg = dataclasses.replace(cfg, **over)
+  return dataclasses.replace(cfg, **over), a
+
+
+def main(argv=None) -> int:
+  cfg, a = parse_args(argv)
+  if a.workers != 1:
+    return _main_workers(cfg, a)
   try:
     _print_summary(generate(cfg, a.out, budget_s=a.budget))
   except OutOfTime as e:
@@ -409,6 +426,22 @@ def main(argv=None) -> int:
     return 2
   print(f"dataset: {a.out} (trojax.data.load), histograms: {Path(a.out) / 'difficulty.png'}")
   return 0
+
+
+def _main_workers(cfg: GenerateConfig, a) -> int:
+  from trojax.data import workers
+
+  try:
+    rc, summary = workers.run(cfg, a.preset, a.out, workers=a.workers, budget_s=a.budget)
+  except TrojaxError as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 2
+  _print_summary(summary)
+  if rc == 3:
+    print("stopped: a worker reached the time budget; run the same command again to resume", file=sys.stderr)
+  elif rc == 0:
+    print(f"dataset: {a.out} (trojax.data.load), histograms: {Path(a.out) / 'difficulty.png'}")
+  return rc
 
 
 if __name__ == "__main__":
