@@ -470,7 +470,7 @@ def test_open_source_reads_the_dataset_folder(tmp_path, two_hands):
   train_data.check_batch(src.next_batch(), 2)
   with pytest.raises(TrojaxError, match=r"--data .*nowhere: no such dataset"):
     train_data.open_source(with_data(cfg, tmp_path / "nowhere"), global_batch=4)
-  with pytest.raises(TrojaxError, match="no manifest.json and no .npz shards"):
+  with pytest.raises(TrojaxError, match="no manifest.json, no .npz shards and no dataset folders"):
     train_data.open_source(with_data(cfg, tmp_path), global_batch=4)
 
 
