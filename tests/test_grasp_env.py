@@ -76,6 +76,9 @@ def env():
   return GraspEnv(load_hand(HAND), (BOX, "sphere:0.032", "capsule:0.025,0.035"))
 
 
+N = 48  # one batch size for every test below: reset and step compile once for the module
+
+
 @pytest.fixture(scope="module")
 def fns(env):
   with float32():
@@ -85,8 +88,8 @@ def fns(env):
 def test_sizes_are_static_and_match_the_arrays(env, fns):
   reset, _ = fns
   with float32():
-    s = reset(jax.random.split(jax.random.PRNGKey(0), 4))
-  assert s.obs.shape == (4, env.observation_size)
+    s = reset(jax.random.split(jax.random.PRNGKey(0), N))
+  assert s.obs.shape == (N, env.observation_size)
   assert env.action_size == 6 + env.hand.num_joints
 
 
@@ -99,19 +102,19 @@ def test_per_environment_object_matches_a_natively_sized_model(env, fns):
   from trojax.sim.grasp_env import GRASP_STEPS
 
   reset, step = fns
-  n = 12
   with float32():
-    s = reset(jax.random.split(jax.random.PRNGKey(3), n))
+    s = reset(jax.random.split(jax.random.PRNGKey(3), N))
     for _ in range(GRASP_STEPS):
-      s = step(s, jnp.zeros((n, env.action_size)).at[:, 6:].set(1.0))
+      s = step(s, jnp.zeros((N, env.action_size)).at[:, 6:].set(1.0))
+    # One compile serves every environment: env._model(o) differs only in data.
+    deepest = jax.jit(lambda m, d: jnp.min(_contact(mjx.collision(m, d)).dist))
   compared = 0
-  for e in range(n):
+  for e in range(N):
     o = int(s.info["object"][e])
     with float32():
       m_env = env._model(o)
       d = jax.tree.map(lambda x: x[e], s.pipeline_state)
-      c = _contact(mjx.collision(m_env, d))
-      mjx_min = float(jnp.min(c.dist))
+      mjx_min = float(deepest(m_env, d))
     m = copy.copy(env.model)
     kind, g = int(env.table["kind"][o]), env._obj_geoms
     for k in range(3):
@@ -133,7 +136,7 @@ def test_per_environment_object_matches_a_natively_sized_model(env, fns):
 
 def test_open_hand_drops_the_object_and_a_closing_hand_can_hold_it(env, fns):
   reset, step = fns
-  n = 48
+  n = N
   with float32():
     s0 = reset(jax.random.split(jax.random.PRNGKey(1), n))
     outs = {}
