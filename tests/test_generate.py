@@ -103,9 +103,11 @@ def test_workers_summaries_merge_counts_and_recompute_yields():
     return {"annotations": rows, "units_done": 2, "units": 3, "stages": stages, "per_unit": {f"h{rows}/o": {}},
             "time_s": {"stage1_s": t1, "stages23_s": 1.0}}
 
-  m = workers.merge([summary(3, 10, 2, 5.0), summary(1, 30, 2, 7.0)], 36.0, ("a", "b"), "gpu")
-  assert m["annotations"] == 4 and m["units_done"] == 4 and m["units"] == 6 and m["workers"] == 2
+  resumed = dict(summary(3, 10, 2, 5.0), annotations_this_run=1)  # 2 of its 3 rows were there before
+  m = workers.merge([resumed, summary(1, 30, 2, 7.0)], 36.0, ("a", "b"), "gpu")
+  assert m["annotations"] == 4 and m["annotations_this_run"] == 2
+  assert m["units_done"] == 4 and m["units"] == 6 and m["workers"] == 2
   assert m["stages"]["floating_saved"] == 40 and m["yields"]["floating (hold the force check / saved)"] == 0.1
   assert m["yields"]["clutter check (pass / scenes)"] == 0.5
   assert m["time_s"] == {"stage1_s": 12.0, "stages23_s": 2.0, "wall_s": 36.0}
-  assert m["annotations_per_hour"] == 400.0 and set(m["per_unit"]) == {"h3/o", "h1/o"}
+  assert m["annotations_per_hour"] == 200.0 and set(m["per_unit"]) == {"h3/o", "h1/o"}

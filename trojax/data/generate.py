@@ -287,11 +287,13 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
     return _unit(cfg, h, oid, floating(h)[oid], name)
 
   units = [(f"{h}/{oid}", lambda h=h, oid=oid: unit(h, oid, f"{h}/{oid}")) for h in cfg.hands for oid in ids]
+  # Rows a resumed run found finished: the rate counts only what this call made in its time.
+  before = _rows(read_manifest(out)) if (out / "manifest.json").exists() else 0
   try:
     run_units(out, units, progress=progress)
   finally:
     times = {"stage1_s": t_stage1[0], "stages23_s": time.perf_counter() - t0 - t_stage1[0]}
-    summary = _summary(cfg, out, read_manifest(out), per_hand, times)
+    summary = _summary(cfg, out, read_manifest(out), per_hand, times, before)
     _write_json(out / "summary.json", summary)
     _histograms(out)
   return summary
@@ -321,7 +323,11 @@ def _write_json(path: Path, obj) -> None:
   os.replace(tmp, path)
 
 
-def _summary(cfg, out: Path, manifest: dict, per_hand: dict, times: dict) -> dict:
+def _rows(manifest: dict) -> int:
+  return sum(u["rows"] or 0 for u in manifest["units"])
+
+
+def _summary(cfg, out: Path, manifest: dict, per_hand: dict, times: dict, before: int = 0) -> dict:
   stages = {}
   per_object = {}
   for u in manifest["units"]:
@@ -330,12 +336,12 @@ def _summary(cfg, out: Path, manifest: dict, per_hand: dict, times: dict) -> dic
       stages[k] = stages.get(k, 0) + v
     per_object[u["name"]] = {"floating": info.get("floating", 0), "tabletop": info.get("tabletop", 0),
                              "clutter": u["rows"] or 0}
-  rows = sum(u["rows"] or 0 for u in manifest["units"])
+  rows = _rows(manifest)
   finished = sum(bool(u["done"]) for u in manifest["units"])
   wall = sum(times.values())
-  return {"annotations": rows, "units_done": finished, "units": len(manifest["units"]), "stages": stages,
-          "yields": _yields(stages), "per_unit": per_object,
-          "time_s": times, "annotations_per_hour": rows / max(wall, 1e-9) * 3600.0,
+  return {"annotations": rows, "annotations_this_run": rows - before, "units_done": finished,
+          "units": len(manifest["units"]), "stages": stages, "yields": _yields(stages), "per_unit": per_object,
+          "time_s": times, "annotations_per_hour": (rows - before) / max(wall, 1e-9) * 3600.0,
           "hands": list(cfg.hands), "objects": cfg.objects}
 
 
@@ -374,8 +380,9 @@ def _print_summary(s: dict) -> None:
     print(f"    {k}: {v['floating']} -> {v['tabletop']} -> {v['clutter']}")
   t = s["time_s"]
   wall = f"wall {t['wall_s']:.0f} s over {s['workers']} workers; summed: " if "wall_s" in t else ""
+  made = s.get("annotations_this_run", s["annotations"])
   print(f"  time: {wall}stage 1 {t['stage1_s']:.0f} s, stages 2-3 {t['stages23_s']:.0f} s; "
-        f"{s['annotations_per_hour']:.0f} annotations/hour")
+        f"{made} annotations made in this call, {s['annotations_per_hour']:.0f}/hour")
 
 
 def parse_args(argv=None) -> tuple[GenerateConfig, argparse.Namespace]:

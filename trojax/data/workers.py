@@ -64,7 +64,8 @@ def child_env(n: int) -> dict[str, str]:
 
 def merge(summaries: list[dict], wall_s: float, hands: tuple[str, ...], objects: str) -> dict:
   """The workers' summary.json files as one: counts summed, yields recomputed, times summed
-  (process time) beside the whole run's wall time, annotations/hour over the wall time."""
+  (process time) beside the whole run's wall time; annotations/hour: those made in this call
+  over its wall time."""
   from trojax.data.generate import _yields
 
   stages: dict[str, int] = {}
@@ -72,12 +73,13 @@ def merge(summaries: list[dict], wall_s: float, hands: tuple[str, ...], objects:
     for k, v in s["stages"].items():
       stages[k] = stages.get(k, 0) + v
   rows = sum(s["annotations"] for s in summaries)
+  made = sum(s.get("annotations_this_run", s["annotations"]) for s in summaries)
   time_s = {k: sum(s["time_s"][k] for s in summaries) for k in ("stage1_s", "stages23_s")}
   time_s["wall_s"] = wall_s
-  return {"annotations": rows, "units_done": sum(s["units_done"] for s in summaries),
+  return {"annotations": rows, "annotations_this_run": made, "units_done": sum(s["units_done"] for s in summaries),
           "units": sum(s["units"] for s in summaries), "stages": stages, "yields": _yields(stages),
           "per_unit": {k: v for s in summaries for k, v in s["per_unit"].items()}, "time_s": time_s,
-          "annotations_per_hour": rows / max(wall_s, 1e-9) * 3600.0, "hands": list(hands),
+          "annotations_per_hour": made / max(wall_s, 1e-9) * 3600.0, "hands": list(hands),
           "objects": objects, "workers": len(summaries)}
 
 
