@@ -111,3 +111,13 @@ def test_workers_summaries_merge_counts_and_recompute_yields():
   assert m["yields"]["clutter check (pass / scenes)"] == 0.5
   assert m["time_s"] == {"stage1_s": 12.0, "stages23_s": 2.0, "wall_s": 36.0}
   assert m["annotations_per_hour"] == 200.0 and set(m["per_unit"]) == {"h3/o", "h1/o"}
+
+
+def test_workers_refuse_a_folder_started_with_other_hand_groups(tmp_path):
+  from trojax.data import workers
+
+  workers._check_groups(tmp_path / workers.GROUPS, [("a", "c"), ("b",)])  # new: nothing to compare
+  (tmp_path / workers.GROUPS).write_text(json.dumps([["a", "c"], ["b"]]))
+  workers._check_groups(tmp_path / workers.GROUPS, [("a", "c"), ("b",)])
+  with pytest.raises(trojax.TrojaxError, match="same --workers count"):
+    workers._check_groups(tmp_path / workers.GROUPS, [("a",), ("b",), ("c",)])

@@ -1,9 +1,10 @@
 """`trojax.data.load`: a shard or a dataset folder as a sequence of grasp annotations.
 
 `load(path)` reads one shard file or a folder of them (through its manifest.json when there is
-one, else every `*.npz` but the cloud caches; a folder of such folders is their union), validating each (schema, checksums, values,
-trojax.data.shards) and the manifest (every unit finished, digests as recorded); an unfinished
-folder is an error unless `partial=True`. Errors name the file, the field and the row.
+one, else every `*.npz` but the cloud caches; a folder of such folders is their union),
+validating each (schema, checksums, values, trojax.data.shards) and the manifest (every unit
+finished, digests as recorded); an unfinished folder is an error unless `partial=True`. Errors
+name the file, the field and the row.
 
 `Dataset` is a `collections.abc.Sequence` of `Annotation`s (frozen; the schema's fields as
 attributes, `T_world_root`, `q`, `D_avg`, ..., plus `shard` and `row`, where it came from).

@@ -73,8 +73,9 @@ PRESETS = {
                            tabletop_per_object=4, scene_group=4, num_obstacles=15,
                            obstacle_pool="primitives"),
     # GPU: four library hands, 128 primitives (5-10 cm), both grasp types. Mixed-kind subsets:
-    # one policy (one compile) per hand and type; on the H100 a policy's compile cost more than
-    # the 1.9x cheaper steps of one-kind subsets saved (docs/BENCHMARKS.md, data generation).
+    # one policy (one compile) per hand and type. With one-kind subsets (group_by_kind, 1.9x
+    # cheaper env steps) stage 1 of one hand took 421 s on the H100 for six policies, mostly
+    # compiles (docs/BENCHMARKS.md, data generation); mixed subsets compile a third as many.
     "gpu": GenerateConfig(hands=("allegro", "barrett", "schunk_svh", "shadow"), objects="gpu",
                           iterations=16, num_envs=512, resting_poses=128, floating_per_object=16,
                           tabletop_per_object=16, scene_group=16),
@@ -267,6 +268,9 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   if bad:
     raise TrojaxError(f"grasp types {bad}: expected a subset of {GRASP_TYPES}")
   t0 = time.perf_counter()
+  if (out / "workers.json").exists():
+    raise TrojaxError(f"{out}: generated with --workers (one folder per hand group inside); resume it "
+                      f"with the same --workers count")
   out.mkdir(parents=True, exist_ok=True)
   _check_config(out / "config.json", cfg)
   _write_json(out / "config.json", dataclasses.asdict(cfg))

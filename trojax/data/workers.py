@@ -8,7 +8,8 @@ processes over disjoint hands overlap their compiles and checks, and share the G
 
 Layout: `OUT/<hands>/` is an ordinary dataset folder per worker (its own config.json, manifest,
 floating/ and shards, resumable on its own), and `trojax.data.load(OUT)` reads their union.
-`OUT/config.json` records the whole run's configuration (a resume must match it);
+`OUT/config.json` and `OUT/workers.json` record the whole run's configuration and its hand
+groups (a resume must match both);
 `OUT/summary.json` merges the workers' summaries, with the wall time of the whole run (of this
 call, when resumed). An interrupted parent interrupts its workers, which keep what finished. Each
 worker's output goes to `OUT/<hands>/generate.log`; the parent shows one progress bar over every
@@ -83,6 +84,18 @@ def merge(summaries: list[dict], wall_s: float, hands: tuple[str, ...], objects:
           "objects": objects, "workers": len(summaries)}
 
 
+GROUPS = "workers.json"  # the hand groups, one per worker folder
+
+
+def _check_groups(path: Path, parts: list[tuple[str, ...]]) -> None:
+  """A folder resumes only with the hand groups that started it: other groups would write other
+  worker folders beside the old ones, and load(OUT) would read the same hands twice."""
+  if path.exists() and json.loads(path.read_text()) != [list(g) for g in parts]:
+    raise TrojaxError(f"{path}: this folder was generated with the hand groups {json.loads(path.read_text())}, "
+                      f"not {[list(g) for g in parts]}; resume with the same --workers count, or use a "
+                      f"new --out folder")
+
+
 def _units_done(folder: Path) -> int:
   try:
     m = json.loads((folder / "manifest.json").read_text())
@@ -112,7 +125,9 @@ def run(cfg, preset: str, out, *, workers: int, budget_s: float | None = None, p
   parts = groups(cfg.hands, workers)
   out.mkdir(parents=True, exist_ok=True)
   _check_config(out / "config.json", cfg)
+  _check_groups(out / GROUPS, parts)
   _write_json(out / "config.json", dataclasses.asdict(cfg))
+  _write_json(out / GROUPS, [list(g) for g in parts])
   t0 = time.perf_counter()
   procs = []
   for g in parts:
