@@ -281,8 +281,10 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   def floating(h):
     if h not in per_hand:
       ts = time.perf_counter()
-      per_hand[h] = _per_object(stage1(cfg, out, h, ids, progress=progress), ids)
-      t_stage1[0] += time.perf_counter() - ts
+      try:
+        per_hand[h] = _per_object(stage1(cfg, out, h, ids, progress=progress), ids)
+      finally:  # an interrupted stage 1 still counts as stage 1
+        t_stage1[0] += time.perf_counter() - ts
     return per_hand[h]
 
   def unit(h, oid, name):
