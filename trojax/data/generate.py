@@ -257,7 +257,7 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   budget_s: start no unit after this many seconds; then raise OutOfTime (finished units kept,
   the summary of what is done in DIR/summary.json)."""
   from trojax.data.objects import object_set
-  from trojax.data.shards import read_manifest, run_units
+  from trojax.data.shards import MANIFEST, read_manifest, run_units
   from trojax.hand.library import load_hand
 
   out = Path(out)
@@ -268,7 +268,9 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   if bad:
     raise TrojaxError(f"grasp types {bad}: expected a subset of {GRASP_TYPES}")
   t0 = time.perf_counter()
-  if (out / "workers.json").exists():
+  from trojax.data.workers import GROUPS
+
+  if (out / GROUPS).exists():
     raise TrojaxError(f"{out}: generated with --workers (one folder per hand group inside); resume it "
                       f"with the same --workers count")
   out.mkdir(parents=True, exist_ok=True)
@@ -294,7 +296,7 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
 
   units = [(f"{h}/{oid}", lambda h=h, oid=oid: unit(h, oid, f"{h}/{oid}")) for h in cfg.hands for oid in ids]
   # Rows a resumed run found finished: the rate counts only what this call made in its time.
-  before = _rows(read_manifest(out)) if (out / "manifest.json").exists() else 0
+  before = _rows(read_manifest(out)) if (out / MANIFEST).exists() else 0
   try:
     run_units(out, units, progress=progress)
   finally:

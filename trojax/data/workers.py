@@ -27,6 +27,7 @@ import sys
 import time
 from pathlib import Path
 
+from trojax.data.shards import MANIFEST
 from trojax.errors import TrojaxError
 
 
@@ -98,7 +99,7 @@ def _check_groups(path: Path, parts: list[tuple[str, ...]]) -> None:
 
 def _units_done(folder: Path) -> int:
   try:
-    m = json.loads((folder / "manifest.json").read_text())
+    m = json.loads((folder / MANIFEST).read_text())
   except (OSError, ValueError):  # not written yet (the worker is still in stage 1)
     return 0
   return sum(bool(u.get("done")) for u in m["units"])
@@ -116,7 +117,7 @@ def run(cfg, preset: str, out, *, workers: int, budget_s: float | None = None, p
   from trojax.hand.library import load_hand
 
   out = Path(out)
-  if (out / "manifest.json").exists():
+  if (out / MANIFEST).exists():
     raise TrojaxError(f"{out}: a single-process dataset folder; resume it without --workers, or use a "
                       f"new --out folder")
   ids = object_set(cfg.objects)
