@@ -17,6 +17,8 @@ from trojax.hand.model import build_hand, forward_kinematics
 from hands import ALL, PROCEDURAL, random_configs
 
 B = 256
+# Jitted once per hand shape: op-by-op, a batch of FK took ~6 s a hand on two cores.
+batch_fk = jax.jit(jax.vmap(forward_kinematics, in_axes=(None, 0, 0)))
 
 
 def hand_of(name):
@@ -26,7 +28,7 @@ def hand_of(name):
 
 def targets(hand, n, seed, dtype=jnp.float32):
   T, q = random_configs(hand, n, seed, dtype)
-  return jax.vmap(forward_kinematics, in_axes=(None, 0, 0))(hand, T, q)
+  return batch_fk(hand, T, q)
 
 
 @pytest.mark.parametrize("name", ALL)
@@ -40,7 +42,7 @@ def test_recovers_exact_targets(name):
   q = np.asarray(res.q)
   assert np.all(q >= hand.lower - 1e-6) and np.all(q <= hand.upper + 1e-6)
   # The reported error is the FK error of the returned solution (independent recomputation).
-  fk = jax.vmap(forward_kinematics, in_axes=(None, 0, 0))(hand, res.T_world_root, res.q)
+  fk = batch_fk(hand, res.T_world_root, res.q)
   recomputed = np.linalg.norm(np.asarray(fk[:, :, :3, 3] - tgt[:, :, :3, 3]), axis=-1).mean(-1)
   np.testing.assert_allclose(recomputed, err, atol=1e-6)
 
@@ -103,11 +105,11 @@ def test_noisy_targets_match_float64_reference(name):
   hand = hand_of(name)
   rng = np.random.default_rng(5)
   T, q = random_configs(hand, 6, seed=7)
-  clean = jax.vmap(forward_kinematics, in_axes=(None, 0, 0))(hand, T, q)
+  clean = batch_fk(hand, T, q)
   noisy = np.asarray(clean).copy()
   noisy[:, :, :3, 3] += rng.normal(scale=0.005, size=noisy[:, :, :3, 3].shape)
   mask = jnp.ones(hand.num_links, bool)
-  res = ik.retarget_batch(hand, jnp.asarray(noisy, jnp.float32), mask, key=jax.random.key(1))
+  res = jax.jit(lambda t, k: ik.retarget_batch(hand, t, mask, key=k))(jnp.asarray(noisy, jnp.float32), jax.random.key(1))
   reference = ScipyReference(hand)
   for b in range(6):
     starts = [np.concatenate([Rotation.from_matrix(np.asarray(T[b, :3, :3])).as_rotvec(),
@@ -126,7 +128,7 @@ def test_more_seeds_never_worse_and_one_seed_works():
   mask = jnp.ones(hand.num_links, bool)
   errs = {}
   for s in (1, 2, 8, 16):
-    res = ik.retarget_batch(hand, tgt, mask, key=jax.random.key(9), num_seeds=s)
+    res = jax.jit(lambda t, k: ik.retarget_batch(hand, t, mask, key=k, num_seeds=s))(tgt, jax.random.key(9))
     errs[s] = np.asarray(res.position_error)
     assert res.per_seed_error.shape == (32, s)
   for a, b in ((1, 2), (2, 8), (8, 16)):
@@ -146,7 +148,7 @@ def test_cholesky_step_matches_lu_and_a_float64_solve():
   hand = hand_of("procedural:3")
   tgt = targets(hand, 16, seed=5)
   mask = jnp.ones(hand.num_links, bool)
-  res = {s: ik.retarget_batch(hand, tgt, mask, key=jax.random.key(2), linear_solver=s)
+  res = {s: jax.jit(lambda t, k: ik.retarget_batch(hand, t, mask, key=k, linear_solver=s))(tgt, jax.random.key(2))
          for s in ik.LINEAR_SOLVERS}
   for r in res.values():
     assert np.all(np.asarray(r.position_error) < 1e-3)
@@ -160,7 +162,7 @@ def test_mask_restricts_the_fit():
   mask = np.zeros(hand.num_links, bool)
   mask[: hand.num_links // 2] = True
   tgt[:, ~mask] = np.nan  # unmasked targets are never read
-  res = ik.retarget_batch(hand, jnp.asarray(tgt), jnp.asarray(mask), key=jax.random.key(0))
+  res = jax.jit(lambda t, k: ik.retarget_batch(hand, t, jnp.asarray(mask), key=k))(jnp.asarray(tgt), jax.random.key(0))
   assert np.all(np.isfinite(np.asarray(res.q))) and np.all(np.asarray(res.position_error) < 1e-3)
 
 

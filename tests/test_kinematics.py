@@ -147,11 +147,13 @@ def test_jacobian_matches_finite_differences(loaded):
   def positions(q):
     return forward_kinematics(hand, T[0], q)[:, :3, 3]
 
-  J = np.asarray(jax.jacfwd(positions)(q0))
-  Jr = np.asarray(jax.jacrev(positions)(q0))
+  # Each evaluation jitted once: op-by-op FK for 2J perturbations cost ~10 s a hand.
+  J = np.asarray(jax.jit(jax.jacfwd(positions))(q0))
+  Jr = np.asarray(jax.jit(jax.jacrev(positions))(q0))
   eps = 1e-6
-  fd = np.stack([(np.asarray(positions(q0.at[k].add(eps))) - np.asarray(positions(q0.at[k].add(-eps))))
-                 / (2 * eps) for k in range(hand.num_joints)], axis=-1)
+  step = eps * np.eye(hand.num_joints)
+  p = np.asarray(jax.jit(jax.vmap(positions))(jnp.concatenate([q0[None] + step, q0[None] - step])))
+  fd = np.moveaxis((p[:hand.num_joints] - p[hand.num_joints:]) / (2 * eps), 0, -1)
   np.testing.assert_allclose(J, fd, atol=1e-6)
   np.testing.assert_allclose(Jr, J, atol=1e-10)
 
