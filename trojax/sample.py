@@ -27,7 +27,7 @@ import numpy as np
 
 from trojax import ik, se3
 from trojax.errors import TrojaxError
-from trojax.hand.model import FIXED, HandModel, forward_kinematics
+from trojax.hand.model import FIXED, HandModel, forward_kinematics, jit_forward_kinematics
 from trojax.model import diffusion, graph, representation
 from trojax.model.params import Params
 
@@ -103,7 +103,7 @@ def _hand_arrays(hand: HandModel) -> _HandArrays:
   link_index = np.asarray(f.link_index)[graph_index]
   target_mask = np.zeros(hand.num_links, bool)
   target_mask[link_index] = True
-  T_root_link = np.asarray(forward_kinematics(hand, np.eye(4), hand.rest.astype(np.float64)), np.float64)
+  T_root_link = np.asarray(jit_forward_kinematics(hand, np.eye(4), hand.rest.astype(np.float64)), np.float64)
   T_palm_link = np.tile(np.eye(4), (f.mask.shape[0], 1, 1))
   T_palm_link[graph_index] = np.linalg.inv(hand.T_root_palm)[None] @ T_root_link[link_index]
   depth = np.zeros(hand.num_links, int)

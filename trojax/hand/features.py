@@ -119,7 +119,7 @@ def bps_feature(points: np.ndarray, centroid: np.ndarray, radius: float, basis: 
 def link_features(desc: HandDescription, hand, *, max_links: int = 25, num_points: int = 128,
                   seed: int = 0) -> LinkFeatures:
   """Features of every link with geometry, padded to `max_links`."""
-  from trojax.hand.model import forward_kinematics
+  from trojax.hand.model import jit_forward_kinematics
 
   graph = [(i, name) for i, name in enumerate(hand.link_names) if link_mesh(desc, name) is not None]
   if not graph:
@@ -128,7 +128,7 @@ def link_features(desc: HandDescription, hand, *, max_links: int = 25, num_point
     raise TrojaxError(f"hand {hand.name!r} has {len(graph)} links with geometry, more than "
                       f"max_links={max_links}; raise the limit or merge links")
   T_palm_link = np.linalg.inv(hand.T_root_palm) @ np.asarray(
-      forward_kinematics(hand, np.eye(4), hand.rest.astype(np.float32)), dtype=np.float64)
+      jit_forward_kinematics(hand, np.eye(4), hand.rest.astype(np.float32)), dtype=np.float64)
   G, basis = max_links, bps_basis()
   out = {k: np.zeros(s) for k, s in (("points", (G, num_points, 3)), ("bps", (G, NUM_BPS)),
                                      ("centroid", (G, 3)), ("radius", (G,)), ("pos", (G, NUM_POS)),

@@ -94,13 +94,13 @@ def _procedural(key: str):
 
 def _library(h: LibraryHand):
   from trojax import assets
-  from trojax.hand.model import forward_kinematics
+  from trojax.hand.model import jit_forward_kinematics
 
   root_dir = assets.fetch(h.asset)
   desc = read_description(root_dir / assets.asset(h.asset).entry, root=h.root, name=h.name)
   rest = dict(h.rest)
   hand = build_hand(desc, rest=rest)
-  T_root_link = np.asarray(forward_kinematics(hand, np.eye(4), hand.rest.astype(np.float32)), np.float64)
+  T_root_link = np.asarray(jit_forward_kinematics(hand, np.eye(4), hand.rest.astype(np.float32)), np.float64)
   T_root_palm = T_root_link[hand.link_names.index(h.palm_link)] @ palm_transform(
       h.palm_origin, h.palm_x, h.palm_z)
   return desc, rest, T_root_palm

@@ -181,6 +181,13 @@ def forward_kinematics(hand: HandModel, T_world_root, q):
   return link_and_joint_frames(hand, T_world_root, q)[0]
 
 
+# For host-side callers outside any jit (hand loading, link features, closing signs): op by op, a
+# new hand's first FK compiles every primitive on its own (1-4 s on two cores); one program per
+# hand shape and dtype compiles in ~0.3 s. Inside jitted code call forward_kinematics itself.
+jit_forward_kinematics = jax.jit(forward_kinematics)
+batch_forward_kinematics = jax.jit(jax.vmap(forward_kinematics, in_axes=(None, 0, 0)))  # (B,4,4), (B,J)
+
+
 def link_and_joint_frames(hand: HandModel, T_world_root, q):
   """(4,4), (J,) -> (L,4,4) T_world_link and (L,4,4) T_world_joint (the frame each link's joint
   moves about, before its motion; the root's is its own frame). IK's Jacobian needs the second.

@@ -21,11 +21,11 @@ def scene_meshes(hand, desc, scene, T_world_root, q, *, arm_length: float | None
   import trimesh
 
   from trojax import viz
-  from trojax.hand.model import forward_kinematics
+  from trojax.hand.model import jit_forward_kinematics
   from trojax.scene.scene import _env_meshes
   from trojax.sim.build import SimOptions
 
-  T_links = np.asarray(forward_kinematics(hand, jnp.asarray(T_world_root, jnp.float32),
+  T_links = np.asarray(jit_forward_kinematics(hand, jnp.asarray(T_world_root, jnp.float32),
                                           jnp.asarray(q, jnp.float32)))
   out = viz.hand_meshes(desc, hand.link_names, T_links)
 

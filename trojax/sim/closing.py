@@ -43,10 +43,7 @@ _STILL = 5e-3  # m/rad: a joint whose fastest point moves slower than this is a 
 
 def closing_scores(hand) -> np.ndarray:
   """(J,) motion-weighted cosine of each joint's motion with the inward direction (see above)."""
-  import jax
-  import jax.numpy as jnp
-
-  from trojax.hand.model import forward_kinematics
+  from trojax.hand.model import batch_forward_kinematics
 
   if hand.features is None:
     raise TrojaxError(f"hand {hand.name!r}: has no link features; load it with trojax.load_hand")
@@ -59,8 +56,9 @@ def closing_scores(hand) -> np.ndarray:
   J = hand.num_joints
   # Rest, then rest +- step on each joint: one vmapped FK call instead of 2J + 1.
   Q = np.concatenate([rest[None], rest + _STEP * np.eye(J), rest - _STEP * np.eye(J)])
-  fk = jax.vmap(lambda q: forward_kinematics(hand, jnp.eye(4, dtype=q.dtype), q))
-  T = T_palm_root @ np.asarray(fk(jnp.asarray(Q, jnp.float32)), np.float64)  # (2J+1,L,4,4)
+  T_root = np.broadcast_to(np.eye(4, dtype=np.float32), (len(Q), 4, 4))
+  T = T_palm_root @ np.asarray(batch_forward_kinematics(hand, T_root, Q.astype(np.float32)),
+                               np.float64)  # (2J+1,L,4,4)
   TL = T[:, links]
   c = np.einsum("blij,lj->bli", TL[..., :3, :3], centroids) + TL[..., :3, 3]
   P = np.concatenate([c, T[:, leaves][..., :3, 3]], axis=1)  # (2J+1,N,3)
