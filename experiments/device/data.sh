@@ -3,9 +3,11 @@
 # library hands' cached assets under .gpucache/assets/ (TROJAX_CACHE), both carried (ignored).
 # GPU data run (issue 5): the gpu preset on gpu[:50], four workers (one per hand), stopped
 # before the 10-min command limit; the dataset comes back as $OUT/gpu_data.tgz (resumable).
+# DATA_S: seconds the generation may take (the default fills the limit); ~120 s go to start-up.
+DATA_S=${DATA_S:-540}
 . experiments/device/env.sh
 nvidia-smi -L; python3 -c "import jax,mujoco;print(jax.__version__,mujoco.__version__,jax.devices())"; date
-TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -s INT 540 python3 experiments/bench_data.py --preset gpu --out runs/gpu --objects 'gpu[:50]' --workers 4 --budget 420 --iterations 12 > $OUT/data.log 2>&1
+TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -s INT $DATA_S python3 experiments/bench_data.py --preset gpu --out runs/gpu --objects 'gpu[:50]' --workers 4 --budget $((DATA_S - 120)) --iterations 12 > $OUT/data.log 2>&1
 echo "bench_data rc $?"; date
 tar czf $OUT/gpu_data.tgz runs/gpu; ls -la $OUT
 cat $OUT/bench_data.md
