@@ -109,7 +109,8 @@ def test_noisy_targets_match_float64_reference(name):
   noisy = np.asarray(clean).copy()
   noisy[:, :, :3, 3] += rng.normal(scale=0.005, size=noisy[:, :, :3, 3].shape)
   mask = jnp.ones(hand.num_links, bool)
-  res = jax.jit(lambda t, k: ik.retarget_batch(hand, t, mask, key=k))(jnp.asarray(noisy, jnp.float32), jax.random.key(1))
+  solve = jax.jit(lambda t, k: ik.retarget_batch(hand, t, mask, key=k))
+  res = solve(jnp.asarray(noisy, jnp.float32), jax.random.key(1))
   reference = ScipyReference(hand)
   for b in range(6):
     starts = [np.concatenate([Rotation.from_matrix(np.asarray(T[b, :3, :3])).as_rotvec(),

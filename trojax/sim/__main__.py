@@ -26,7 +26,7 @@ def scene_meshes(hand, desc, scene, T_world_root, q, *, arm_length: float | None
   from trojax.sim.build import SimOptions
 
   T_links = np.asarray(jit_forward_kinematics(hand, jnp.asarray(T_world_root, jnp.float32),
-                                          jnp.asarray(q, jnp.float32)))
+                                              jnp.asarray(q, jnp.float32)))
   out = viz.hand_meshes(desc, hand.link_names, T_links)
 
   def add(m, T, rgba, name):
