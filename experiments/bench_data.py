@@ -45,7 +45,7 @@ def main(argv=None) -> int:
   rows = [["annotations", s["annotations"]], ["units done", f"{s['units_done']}/{s['units']}"], ["hands with data", len(hands)], ["objects with data", objects],
           ["stage 1 s" + summed, f"{s['time_s']['stage1_s']:.0f}"],
           ["stages 2-3 s" + summed, f"{s['time_s']['stages23_s']:.0f}"],
-          ["annotations made in this call", s.get("annotations_this_run", s["annotations"])],
+          ["annotations made in this call", s["annotations_this_run"]],
           ["annotations/hour (this call)", f"{s['annotations_per_hour']:.0f}"]]
   if "wall_s" in s["time_s"]:
     rows.insert(4, ["wall s", f"{s['time_s']['wall_s']:.0f}"])

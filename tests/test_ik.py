@@ -12,13 +12,11 @@ from scipy.spatial.transform import Rotation
 import trojax
 from trojax import ik
 from trojax.hand.library import load_description
-from trojax.hand.model import build_hand, forward_kinematics
+from trojax.hand.model import batch_forward_kinematics as batch_fk, build_hand, forward_kinematics
 
 from hands import ALL, PROCEDURAL, random_configs
 
 B = 256
-# Jitted once per hand shape: op-by-op, a batch of FK took ~6 s a hand on two cores.
-batch_fk = jax.jit(jax.vmap(forward_kinematics, in_axes=(None, 0, 0)))
 
 
 def hand_of(name):

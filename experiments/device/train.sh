@@ -3,7 +3,6 @@
 # library hands' cached assets under .gpucache/assets/ (TROJAX_CACHE), both carried (ignored).
 # GPU training run (issue 7), on the dataset data.sh left on the same warm machine (runs/gpu),
 # or on the gpu_data.tgz it returned, carried; then the 4096-grasp elliptic force check (issue 4).
-# A fresh machine: the dataset data.sh returned, carried as gpu_data.tgz (ignored), stands in.
 [ -d runs/gpu ] || [ ! -f gpu_data.tgz ] || tar xzf gpu_data.tgz
 [ -d runs/gpu ] || { echo "no runs/gpu here (a fresh machine) and no gpu_data.tgz carried"; exit 3; }
 . experiments/device/env.sh

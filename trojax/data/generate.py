@@ -258,6 +258,7 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   the summary of what is done in DIR/summary.json)."""
   from trojax.data.objects import object_set
   from trojax.data.shards import MANIFEST, read_manifest, run_units
+  from trojax.data.workers import GROUPS
   from trojax.hand.library import load_hand
 
   out = Path(out)
@@ -268,8 +269,6 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   if bad:
     raise TrojaxError(f"grasp types {bad}: expected a subset of {GRASP_TYPES}")
   t0 = time.perf_counter()
-  from trojax.data.workers import GROUPS
-
   if (out / GROUPS).exists():
     raise TrojaxError(f"{out}: generated with --workers (one folder per hand group inside); resume it "
                       f"with the same --workers count")
@@ -388,9 +387,8 @@ def _print_summary(s: dict) -> None:
     print(f"    {k}: {v['floating']} -> {v['tabletop']} -> {v['clutter']}")
   t = s["time_s"]
   wall = f"wall {t['wall_s']:.0f} s over {s['workers']} workers; summed: " if "wall_s" in t else ""
-  made = s.get("annotations_this_run", s["annotations"])
   print(f"  time: {wall}stage 1 {t['stage1_s']:.0f} s, stages 2-3 {t['stages23_s']:.0f} s; "
-        f"{made} annotations made in this call, {s['annotations_per_hour']:.0f}/hour")
+        f"{s['annotations_this_run']} annotations made in this call, {s['annotations_per_hour']:.0f}/hour")
 
 
 def parse_args(argv=None) -> tuple[GenerateConfig, argparse.Namespace]:

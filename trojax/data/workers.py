@@ -91,10 +91,12 @@ GROUPS = "workers.json"  # the hand groups, one per worker folder
 def _check_groups(path: Path, parts: list[tuple[str, ...]]) -> None:
   """A folder resumes only with the hand groups that started it: other groups would write other
   worker folders beside the old ones, and load(OUT) would read the same hands twice."""
-  if path.exists() and json.loads(path.read_text()) != [list(g) for g in parts]:
-    raise TrojaxError(f"{path}: this folder was generated with the hand groups {json.loads(path.read_text())}, "
-                      f"not {[list(g) for g in parts]}; resume with the same --workers count, or use a "
-                      f"new --out folder")
+  if not path.exists():
+    return
+  old, new = json.loads(path.read_text()), [list(g) for g in parts]
+  if old != new:
+    raise TrojaxError(f"{path}: this folder was generated with the hand groups {old}, not {new}; resume "
+                      f"with the same --workers count, or use a new --out folder")
 
 
 def _units_done(folder: Path) -> int:
