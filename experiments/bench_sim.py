@@ -100,12 +100,15 @@ def main(argv=None) -> None:
   p.add_argument("--max-contact-points", type=int, default=None)
   p.add_argument("--max-geom-pairs", type=int, default=None)
   p.add_argument("--object-hull-vertices", type=int, default=None)
+  p.add_argument("--iterations", type=int, default=SimOptions.iterations, help="Newton iterations")
+  p.add_argument("--ls-iterations", type=int, default=SimOptions.ls_iterations, help="line-search iterations")
   p.add_argument("--cone", default="elliptic", choices=["elliptic", "pyramidal"],
                  help="pyramidal: the fast variant (impratio 1), see trojax/sim/build.py")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   opt = SimOptions(max_contact_points=args.max_contact_points, max_geom_pairs=args.max_geom_pairs,
                    object_hull_vertices=args.object_hull_vertices, cone=args.cone,
+                   iterations=args.iterations, ls_iterations=args.ls_iterations,
                    impratio=10.0 if args.cone == "elliptic" else 1.0)
   mesh, object_name = target_object(args.object)
   scene = Scene.tabletop(mesh, key=jax.random.key(0))
