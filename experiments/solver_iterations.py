@@ -1,0 +1,77 @@
+"""Does the force check need its 10/10 Newton/line-search iterations? C MuJoCo (float64) outcomes
+of the same grasps at the default and at fewer iterations, per friction cone.
+
+  python experiments/solver_iterations.py [--hands allegro shadow] [--grasps 128] [--fewer 4]
+
+Why: on the GPU the MJX check is latency-bound (bench_sim: 25 ms a step at 256 grasps), and a
+vmapped solver loop runs until its slowest grasp stops, so fewer iterations are a speed lever
+only if they leave the protocol's outcomes alone. C MuJoCo stops each grasp's solver on its own
+tolerance, so what it does at a cap is what MJX does at the same cap. Grasps as bench_sim's
+(approach_grasps, palms facing the object from above, fingers closed to contact), two standoffs
+(0 and 5 mm) so both successes and failures occur; object and hands from the trojax cache.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+import benchlib  # noqa: E402
+from bench_sim import load, target_object  # noqa: E402
+
+from trojax.scene import Scene  # noqa: E402
+from trojax.sim.build import SimOptions  # noqa: E402
+from trojax.sim.check import reference_check_grasps  # noqa: E402
+from trojax.sim.grasps import approach_grasps, sim_link_points  # noqa: E402
+
+
+def outcomes(hand, desc, scene, T, q, cone: str, iterations: int):
+  opt = SimOptions(cone=cone, impratio=10.0 if cone == "elliptic" else 1.0,
+                   iterations=iterations, ls_iterations=iterations)
+  r = reference_check_grasps(hand, scene, T, q, protocol="force", options=opt, description=desc)
+  return np.asarray(r.success), np.asarray(r.displacement)
+
+
+def main(argv=None) -> None:
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--hands", nargs="+", default=["allegro", "shadow"])
+  p.add_argument("--grasps", type=int, default=128, help="grasps per hand and standoff")
+  p.add_argument("--fewer", type=int, default=4, help="the reduced Newton = line-search iterations")
+  p.add_argument("--object", default="pybullet_random/000")
+  p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
+  args = p.parse_args(argv)
+  full = SimOptions.iterations
+  mesh, object_name = target_object(args.object)
+  scene = Scene.tabletop(mesh, key=jax.random.key(0))
+  rows = []
+  for name in args.hands:
+    hand, desc = load(name)
+    if hand is None:
+      continue
+    for standoff in (0.0, 0.005):
+      T, q = approach_grasps(hand, scene, args.grasps, seed=1, standoff=standoff, from_above=True,
+                             link_points=sim_link_points(hand, desc))
+      for cone in ("pyramidal", "elliptic"):
+        t0 = time.perf_counter()
+        sa, da = outcomes(hand, desc, scene, T, q, cone, full)
+        sb, db = outcomes(hand, desc, scene, T, q, cone, args.fewer)
+        rows.append([name, standoff * 1e3, cone, f"{sa.sum()}/{len(sa)}", f"{sb.sum()}/{len(sb)}",
+                     float(np.mean(sa == sb)), float(np.median(np.abs(da - db)) * 1e3),
+                     (time.perf_counter() - t0) / (2 * len(sa)) * 1e3])
+        print(rows[-1], flush=True)
+  text = benchlib.table(["hand", "standoff mm", "cone", f"success {full}/{full}",
+                         f"success {args.fewer}/{args.fewer}", "outcomes agree",
+                         "median |displacement change| mm", "ms per grasp (C, 1 core)"], rows)
+  note = (f"\n\nC MuJoCo (float64), force protocol, object {object_name} ({scene.target.mass * 1e3:.0f} g); "
+          f"Newton = line-search iterations {full} (default) against {args.fewer}; approach grasps, seed 1.")
+  benchlib.record("Force check: solver iterations (C MuJoCo)", text + note, out=args.out)
+
+
+if __name__ == "__main__":
+  main()
