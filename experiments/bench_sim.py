@@ -9,7 +9,9 @@ counts every simulated step of every grasp (1400 per grasp for "force", 400 for 
 Grasps: palms facing the object from random directions above the table, fingers closed until
 contact (trojax.sim.grasps.approach_grasps), `--distinct` of them tiled to fill the batch, so the
 contact load is that of real grasps; their success rate is printed but means nothing.
-Target on one H100: 10,000 grasps/s for the force protocol.
+Target on one H100: 10,000 grasps/s for the force protocol. `--c-workers N` adds, per hand and
+protocol, one timed C MuJoCo check (trojax.sim.reference_check_grasps, float64, N processes) of
+the largest batch: the CPU alternative on the same machine.
 
 Offline machines: hands and the object come from the trojax cache (set TROJAX_CACHE to a copy);
 an object that is not cached falls back to a procedural hull (said in the table), a hand that is
@@ -63,13 +65,17 @@ def load(name: str):
     return None, None
 
 
-def bench_one(hand, desc, scene, protocol: str, batch: int, distinct: int, repeats: int, opt):
+def grasps(hand, desc, scene, batch: int, distinct: int):
   from trojax.sim.grasps import sim_link_points
 
   T, q = approach_grasps(hand, scene, distinct, seed=0, standoff=0.005, from_above=True,
                          link_points=sim_link_points(hand, desc))
   idx = np.arange(batch) % distinct
-  T, q = T[idx], q[idx]
+  return T[idx], q[idx]
+
+
+def bench_one(hand, desc, scene, protocol: str, batch: int, distinct: int, repeats: int, opt):
+  T, q = grasps(hand, desc, scene, batch, distinct)
 
   def run():
     rep = check_mod.check_grasps(hand, scene, T, q, protocol=protocol, batch_size=batch,
@@ -89,6 +95,16 @@ def bench_one(hand, desc, scene, protocol: str, batch: int, distinct: int, repea
   return sec, max(first - sec, 0.0), float(np.mean(np.asarray(rep.success))), rep.summary()
 
 
+def bench_c(hand, desc, scene, protocol: str, batch: int, distinct: int, workers: int, opt):
+  """The same grasps in C MuJoCo (float64) over `workers` processes, one timed call (process
+  start-up included: a pool is spawned per call)."""
+  T, q = grasps(hand, desc, scene, batch, distinct)
+  t0 = time.perf_counter()
+  rep = check_mod.reference_check_grasps(hand, scene, T, q, protocol=protocol, options=opt,
+                                         description=desc, workers=workers)
+  return time.perf_counter() - t0, float(np.mean(rep.success))
+
+
 def main(argv=None) -> None:
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--hands", nargs="+", default=["allegro", "shadow"])
@@ -104,6 +120,8 @@ def main(argv=None) -> None:
   p.add_argument("--ls-iterations", type=int, default=SimOptions.ls_iterations, help="line-search iterations")
   p.add_argument("--cone", default="elliptic", choices=["elliptic", "pyramidal"],
                  help="pyramidal: the fast variant (impratio 1), see trojax/sim/build.py")
+  p.add_argument("--c-workers", type=int, default=0,
+                 help="also time C MuJoCo's check (reference_check_grasps) of the largest batch over N processes")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   opt = SimOptions(max_contact_points=args.max_contact_points, max_geom_pairs=args.max_geom_pairs,
@@ -123,6 +141,12 @@ def main(argv=None) -> None:
                                                   args.repeats, opt)
         rows.append([name, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
         print(rows[-1], summary, flush=True)
+      if args.c_workers:
+        b = max(args.batches)
+        sec, rate = bench_c(hand, desc, scene, protocol, b, args.distinct, args.c_workers, opt)
+        rows.append([f"{name} (C MuJoCo, {args.c_workers} processes)", protocol, b, b / sec,
+                     b * STEPS[protocol] / sec, sec, 0.0, rate])
+        print(rows[-1], flush=True)
   import mujoco
 
   text = benchlib.table(["hand", "protocol", "grasps", "grasps/s", "env-steps/s", "s per call",

@@ -129,22 +129,58 @@ def check_grasps(hand, scene: Scene, T_world_root, q, *, protocol: str = "force"
 
 def reference_check_grasps(hand, scene: Scene, T_world_root, q, *, protocol: str = "force",
                            signs=None, options: SimOptions | None = None, description=None,
-                           progress: bool = False) -> GraspReport:
+                           progress: bool = False, workers: int = 1) -> GraspReport:
   """check_grasps in C MuJoCo (float64), one grasp after another on the host (reference_check).
 
   Nothing to compile, so on a CPU this is the fast way to check a few hundred grasps (a force
   check of procedural:1 on a primitive takes tens of milliseconds, where the MJX program takes
   minutes to compile and run), and the independent reference the MJX path is held to.
+  workers > 1 splits the grasps over that many processes (spawned: each imports trojax, ~2 s,
+  so it pays from a few hundred grasps on); the results are the same as with one.
   """
   from tqdm import tqdm
 
+  if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+    raise TrojaxError(f"workers: expected a positive int, got {workers!r}")
   hand, T, qs, signs = _inputs(hand, scene, T_world_root, q, protocol, signs)
   sim = build_sim(hand, _description(hand, description), scene, protocol, options or SimOptions())
-  rows = [reference_check(sim, signs, T[g], qs[g])
-          for g in tqdm(range(len(T)), desc=f"{protocol} check (C MuJoCo)", disable=not progress)]
+  args = _reference_inputs(sim, signs, T, qs)
+  bar = tqdm(total=len(T), desc=f"{protocol} check (C MuJoCo)", disable=not progress)
+  if workers == 1:
+    rows = []
+    for g in range(len(T)):
+      rows.append(_reference_run(*_grasp(args, g)))
+      bar.update(1)
+  else:
+    rows = _reference_pool(args, workers, bar)
+  bar.close()
   col = lambda k, dt: np.array([r[k] for r in rows], dt)
   return GraspReport(col("success", bool), col("displacement", np.float64), col("penetration_object", np.float64),
                      col("penetration_env", np.float64), col("contacts", np.int64), col("reason", np.int64))
+
+
+def _reference_pool(args, workers: int, bar) -> list[dict]:
+  """_reference_run over contiguous chunks of the grasps in `workers` spawned processes, in order."""
+  import concurrent.futures
+  import multiprocessing
+
+  host, num_joints, *per_grasp = args
+  G = len(per_grasp[0])
+  # Spawn, not fork: the parent has jax's threads running. A few chunks per worker balance the load.
+  bounds = np.linspace(0, G, min(G, 4 * workers) + 1).astype(int)
+  ctx = multiprocessing.get_context("spawn")
+  with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    futures = [pool.submit(_reference_chunk, host, num_joints, *(a[lo:hi] for a in per_grasp))
+               for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
+    out = []
+    for f in futures:  # in submission order, so rows stay in grasp order
+      out.extend(f.result())
+      bar.update(len(out) - bar.n)
+  return out
+
+
+def _reference_chunk(sim_host, num_joints, T, v_grasp, v_start, target) -> list[dict]:
+  return [_reference_run(sim_host, num_joints, T[g], v_grasp[g], v_start[g], target[g]) for g in range(len(T))]
 
 
 def _inputs(hand, scene, T_world_root, q, protocol, signs):
@@ -414,19 +450,40 @@ def reference_check(sim: Sim, signs, T_world_root, q) -> dict:
   """The same protocol for one grasp in C MuJoCo (float64, host loop): an independent check of
   the MJX path and the first place to look when MJX gives NaNs (STACK.md). Returns the
   GraspReport fields as Python numbers."""
+  args = _reference_inputs(sim, signs, np.asarray(T_world_root)[None], np.asarray(q)[None])
+  return _reference_run(*_grasp(args, 0))
+
+
+def _reference_inputs(sim: Sim, signs, T, q):
+  """What _reference_run needs, computed on the host for G grasps: (the Sim without its hand and
+  scene (picklable, no jax), J, T (G,4,4), link joint values at q and at the start (G,L), the
+  drive targets (G,J))."""
+  hand = sim.hand
+  start, target = protocol_targets(hand, np.asarray(q, np.float64), np.asarray(signs))
+  values = jax.vmap(lambda v: joint_values(hand, v))
+  host = dataclasses.replace(sim, hand=None, scene=None)
+  return (host, hand.num_joints, np.asarray(T, np.float64), np.asarray(values(jnp.asarray(q)), np.float64),
+          np.asarray(values(jnp.asarray(start)), np.float64), np.asarray(target, np.float64))
+
+
+def _grasp(args, g: int) -> tuple:
+  """Grasp g's _reference_run arguments from _reference_inputs' batch."""
+  host, num_joints, *per_grasp = args
+  return (host, num_joints, *(a[g] for a in per_grasp))
+
+
+def _reference_run(sim: Sim, num_joints: int, T, v_grasp, v_start, target) -> dict:
+  """reference_check's loop; numpy and mujoco only, so a worker process runs it without jax."""
   import copy
 
   import mujoco
 
-  hand, m = sim.hand, copy.copy(sim.model)
-  T = np.asarray(T_world_root, np.float64)
+  m = copy.copy(sim.model)
   m.body_pos[sim.root_body] = T[:3, 3]
   m.body_quat[sim.root_body] = _mat_to_quat(T[None, :3, :3])[0]
-  start, target = protocol_targets(hand, np.asarray(q, np.float64), np.asarray(signs))
   d = mujoco.MjData(m)
 
-  def set_q(qv):
-    values = np.asarray(joint_values(hand, jnp.asarray(qv)), np.float64)
+  def set_q(values):
     d.qpos[sim.hand_qpos] = values[sim.hand_links]
 
   def depths():
@@ -444,15 +501,15 @@ def reference_check(sim: Sim, signs, T_world_root, q) -> dict:
         pe = max(pe, -c.dist)
     return po, pe, len(touching)
 
-  set_q(q)
+  set_q(v_grasp)
   mujoco.mj_forward(m, d)
   pen_obj, pen_env, _ = depths()
   mujoco.mj_resetData(m, d)
-  set_q(start)
+  set_q(v_start)
   dt = sim.options.timestep
   n_close, n_phase = int(round(CLOSE_S / dt)), int(round(FORCE_S / dt))
   obj, root = sim.object_body, sim.root_body
-  d.ctrl[:hand.num_joints] = target
+  d.ctrl[:num_joints] = target
   ang = slice(sim.object_dof + 3, sim.object_dof + 6)
 
   def step():
@@ -480,7 +537,7 @@ def reference_check(sim: Sim, signs, T_world_root, q) -> dict:
   z0 = float(d.xipos[obj, 2])
   n_lift = int(round(LIFT_S / dt))
   for k in range(1, n_lift + 1):
-    d.ctrl[hand.num_joints:] = (0.0, 0.0, LIFT * k / n_lift)
+    d.ctrl[num_joints:] = (0.0, 0.0, LIFT * k / n_lift)
     step()
   moved = float(np.linalg.norm(d.xmat[root].reshape(3, 3).T @ (d.xipos[obj] - d.xpos[root]) - rel))
   rise = float(d.xipos[obj, 2]) - z0
