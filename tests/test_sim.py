@@ -6,6 +6,7 @@ uses batch_size=4, so grasps checked one by one reuse them.
 
 from __future__ import annotations
 
+import jax
 import mujoco
 import numpy as np
 import pytest
@@ -100,6 +101,21 @@ def test_c_mujoco_reference_agrees(setup, force, clutter):
     np.testing.assert_array_equal(batch.reason, np.asarray(report.reason)[:2])
     np.testing.assert_array_equal(batch.success, np.asarray(report.success)[:2])
     np.testing.assert_allclose(batch.penetration_object, np.asarray(report.penetration_object)[:2], atol=1e-3)
+
+
+def test_c_mujoco_reference_over_processes_is_the_same(setup):
+  """workers=2 (spawned processes, chunks of the batch) returns exactly the one-process report,
+  in grasp order, for both protocols."""
+  hand = setup["hand"]
+  for protocol, scene in (("force", setup["single"]), ("clutter", setup["table"])):
+    one = reference_check_grasps(hand, scene, setup["T"], setup["q"], protocol=protocol)
+    two = reference_check_grasps(hand, scene, setup["T"], setup["q"], protocol=protocol, workers=2)
+    for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
+      np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert len(set(np.asarray(one.reason).tolist())) >= 2  # distinct grasps, so order shows
+  for bad in (0, -1, 1.5, True):
+    with pytest.raises(trojax.TrojaxError, match="workers"):
+      reference_check_grasps(hand, setup["single"], setup["T"], setup["q"], workers=bad)
 
 
 def test_mjcf_frames_match_forward_kinematics():
