@@ -9,8 +9,8 @@ counts every simulated step of every grasp (1400 per grasp for "force", 400 for 
 Grasps: palms facing the object from random directions above the table, fingers closed until
 contact (trojax.sim.grasps.approach_grasps), `--distinct` of them tiled to fill the batch, so the
 contact load is that of real grasps; their success rate is printed but means nothing.
-Target on one H100: 10,000 grasps/s for the force protocol. `--c-workers N` adds, per hand and
-protocol, one timed C MuJoCo check (trojax.sim.reference_check_grasps, float64, N processes) of
+Target on one H100: 10,000 grasps/s for the force protocol. `--c-workers N [M ...]` adds, per hand,
+protocol and N, one timed C MuJoCo check (trojax.sim.reference_check_grasps, float64, N processes) of
 the largest batch: the CPU alternative on the same machine.
 
 Offline machines: hands and the object come from the trojax cache (set TROJAX_CACHE to a copy);
@@ -120,8 +120,9 @@ def main(argv=None) -> None:
   p.add_argument("--ls-iterations", type=int, default=SimOptions.ls_iterations, help="line-search iterations")
   p.add_argument("--cone", default="elliptic", choices=["elliptic", "pyramidal"],
                  help="pyramidal: the fast variant (impratio 1), see trojax/sim/build.py")
-  p.add_argument("--c-workers", type=int, default=0,
-                 help="also time C MuJoCo's check (reference_check_grasps) of the largest batch over N processes")
+  p.add_argument("--c-workers", type=int, nargs="*", default=[],
+                 help="also time C MuJoCo's check (reference_check_grasps) of the largest batch over N processes, per N")
+  p.add_argument("--c-only", action="store_true", help="C MuJoCo rows only (no MJX compile)")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   opt = SimOptions(max_contact_points=args.max_contact_points, max_geom_pairs=args.max_geom_pairs,
@@ -136,15 +137,15 @@ def main(argv=None) -> None:
     if hand is None:
       continue
     for protocol in args.protocols:
-      for b in args.batches:
+      for b in ([] if args.c_only else args.batches):
         sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct,
                                                   args.repeats, opt)
         rows.append([name, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
         print(rows[-1], summary, flush=True)
-      if args.c_workers:
+      for n in args.c_workers:
         b = max(args.batches)
-        sec, rate = bench_c(hand, desc, scene, protocol, b, args.distinct, args.c_workers, opt)
-        rows.append([f"{name} (C MuJoCo, {args.c_workers} processes)", protocol, b, b / sec,
+        sec, rate = bench_c(hand, desc, scene, protocol, b, args.distinct, n, opt)
+        rows.append([f"{name} (C MuJoCo, {n} processes)", protocol, b, b / sec,
                      b * STEPS[protocol] / sec, sec, 0.0, rate])
         print(rows[-1], flush=True)
   import mujoco
@@ -158,6 +159,11 @@ def main(argv=None) -> None:
           f"Newton {opt.iterations}/{opt.ls_iterations} iterations, {opt.cone} cones (impratio "
           f"{opt.impratio:g}), timestep {opt.timestep} s{knobs}; median of {args.repeats} calls after a "
           f"compiling one.")
+  if args.c_only:
+    note = f"\n\nNo MJX rows (--c-only); object {object_name}, {opt.cone} cones, {args.distinct} distinct grasps tiled."
+  if args.c_workers:
+    note += (f" Rows marked C MuJoCo: trojax.sim.reference_check_grasps, float64, the same options, one "
+             f"call each, spawning its processes included ({os.cpu_count()} CPUs here).")
   benchlib.record(f"Simulated grasp check ({benchlib.device_name()})", text + note, out=args.out)
 
 
