@@ -65,10 +65,11 @@ def load(name: str):
     return None, None
 
 
-def grasps(hand, desc, scene, batch: int, distinct: int):
+def grasps(hand, desc, scene, batch: int, distinct: int, *, seed: int = 0, standoff: float = 0.005):
+  """`distinct` approach grasps (palm toward the object from above) tiled to `batch`."""
   from trojax.sim.grasps import sim_link_points
 
-  T, q = approach_grasps(hand, scene, distinct, seed=0, standoff=0.005, from_above=True,
+  T, q = approach_grasps(hand, scene, distinct, seed=seed, standoff=standoff, from_above=True,
                          link_points=sim_link_points(hand, desc))
   idx = np.arange(batch) % distinct
   return T[idx], q[idx]

@@ -23,12 +23,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
-from bench_sim import load, target_object  # noqa: E402
+from bench_sim import grasps, load, target_object  # noqa: E402
 
 from trojax.scene import Scene  # noqa: E402
 from trojax.sim.build import SimOptions  # noqa: E402
 from trojax.sim.check import reference_check_grasps  # noqa: E402
-from trojax.sim.grasps import approach_grasps, sim_link_points  # noqa: E402
 
 
 def outcomes(hand, desc, scene, T, q, cone: str, iterations: int):
@@ -55,8 +54,7 @@ def main(argv=None) -> None:
     if hand is None:
       continue
     for standoff in (0.0, 0.005):
-      T, q = approach_grasps(hand, scene, args.grasps, seed=1, standoff=standoff, from_above=True,
-                             link_points=sim_link_points(hand, desc))
+      T, q = grasps(hand, desc, scene, args.grasps, args.grasps, seed=1, standoff=standoff)
       for cone in ("pyramidal", "elliptic"):
         t0 = time.perf_counter()
         sa, da = outcomes(hand, desc, scene, T, q, cone, full)

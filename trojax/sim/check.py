@@ -170,7 +170,7 @@ def _reference_pool(args, workers: int, bar) -> list[dict]:
   bounds = np.linspace(0, G, min(G, 4 * workers) + 1).astype(int)
   ctx = multiprocessing.get_context("spawn")
   with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-    futures = [pool.submit(_reference_chunk, host, num_joints, *(a[lo:hi] for a in per_grasp))
+    futures = [pool.submit(_reference_chunk, (host, num_joints, *(a[lo:hi] for a in per_grasp)))
                for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
     out = []
     for f in futures:  # in submission order, so rows stay in grasp order
@@ -179,8 +179,9 @@ def _reference_pool(args, workers: int, bar) -> list[dict]:
   return out
 
 
-def _reference_chunk(sim_host, num_joints, T, v_grasp, v_start, target) -> list[dict]:
-  return [_reference_run(sim_host, num_joints, T[g], v_grasp[g], v_start[g], target[g]) for g in range(len(T))]
+def _reference_chunk(args) -> list[dict]:
+  """_reference_run for every grasp of a _reference_inputs batch (a worker's share)."""
+  return [_reference_run(*_grasp(args, g)) for g in range(len(args[2]))]
 
 
 def _inputs(hand, scene, T_world_root, q, protocol, signs):
