@@ -322,3 +322,22 @@ def test_command_line_end_to_end(tmp_path):
   scene, hand = SyntheticSource(held_out, global_batch=1, held_out=True).scene(0)
   grasps = trojax.sample(params, scene, hand, num_grasps=2, key=jax.random.key(0))
   assert grasps.q.shape == (2, hand.num_joints) and np.all(np.isfinite(np.asarray(grasps.T_world_root)))
+
+
+def test_main_job_summary_is_strict_json_and_says_why_grasps_failed():
+  from trojax.train.log import jsonable
+  from trojax.train.main_job import summary_line
+
+  metrics = {"success_rate": 0.0, "grasps": 16, "diversity": float("nan"), "data_success_rate": 1.0,
+             "fail_penetration_env": 8, "fail_penetration_object": np.int64(8)}
+  line = summary_line(metrics, {"data_s": 147.2, "eval_s": 127.7})
+  assert "diversity n/a" in line and "nan" not in line.lower()
+  assert "failed: penetration_env 8, penetration_object 8" in line and "data_s 147 s" in line
+
+  def refuse(name):
+    raise ValueError(f"non-standard JSON constant {name}")
+  text = json.dumps(jsonable({"eval": metrics, "t": [np.float32(np.inf), 1.5]}))
+  back = json.loads(text, parse_constant=refuse)
+  assert back["eval"]["diversity"] is None and back["t"] == [None, 1.5]
+  assert back["eval"]["fail_penetration_object"] == 8
+  assert "diversity 0.25" in summary_line({**metrics, "diversity": 0.25}, {})

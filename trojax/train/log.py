@@ -19,12 +19,15 @@ import numpy as np
 SHOWN = ("loss", "lr", "grad_norm", "samples_per_s")
 
 
-def _number(x):
-  """A JSON-able value: numpy scalars and arrays to Python, non-finite floats to null."""
-  if isinstance(x, (str, bool, dict, type(None))):
+def jsonable(x):
+  """A strict-JSON value: numpy scalars and arrays to Python, non-finite floats to null, through
+  dicts and lists."""
+  if isinstance(x, (str, bool, type(None))):
     return x
+  if isinstance(x, dict):
+    return {k: jsonable(v) for k, v in x.items()}
   if isinstance(x, (list, tuple)):
-    return [_number(v) for v in x]
+    return [jsonable(v) for v in x]
   x = np.asarray(x)
   v = x.item() if x.size == 1 else x.tolist()
   return None if isinstance(v, float) and not math.isfinite(v) else v
@@ -51,7 +54,7 @@ class Logger:
         f.write(json.dumps(record) + "\n")
 
   def event(self, kind: str, **fields) -> None:
-    self._write({"kind": kind, **{k: _number(v) for k, v in fields.items()}})
+    self._write({"kind": kind, **{k: jsonable(v) for k, v in fields.items()}})
     if self.bar is not None and kind in ("eval", "note"):
       self.bar.write(f"[{kind}] " + " ".join(f"{k}={v}" for k, v in fields.items()))
 
@@ -70,7 +73,7 @@ class Logger:
     now = time.perf_counter()
     record = {"kind": "train", "step": step + 1,
               **{k: v / max(self._finite, 1) for k, v in self._sums.items()},
-              "lr": _number(metrics["lr"]), "grad_norm": _number(metrics["grad_norm"]),
+              "lr": jsonable(metrics["lr"]), "grad_norm": jsonable(metrics["grad_norm"]),
               "samples_per_s": self._since * self.global_batch / max(now - self._t, 1e-9),
               "skipped": int(metrics["skipped"])}
     if not self._finite:

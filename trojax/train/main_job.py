@@ -16,8 +16,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
+
+from trojax.train.log import jsonable
 
 # One held-out object: the tiny preset keeps about ten annotations (only grasps that pass the
 # checks), and a second held-out object would leave the denoiser a handful to train on.
@@ -37,6 +40,18 @@ def _compilation_cache() -> None:
     root = os.environ.get("TROJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "trojax"))
     jax.config.update("jax_compilation_cache_dir", os.path.join(root, "xla"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+
+
+def summary_line(metrics: dict, times: dict) -> str:
+  """The main job's closing line: success rate, diversity, why grasps failed, stage times."""
+  div = metrics["diversity"]
+  div = (f"diversity {div:.3g}" if math.isfinite(div)
+         else "diversity n/a (no scene had two successful grasps)")
+  fails = [f"{k[len('fail_'):]} {v}" for k, v in metrics.items() if k.startswith("fail_")]
+  return (f"held-out success rate {metrics['success_rate']:.1%} over {metrics['grasps']} grasps, "
+          f"{div}" + (f"; failed: {', '.join(fails)}" if fails else "")
+          + f" (the held-out data's own grasps: {metrics['data_success_rate']:.1%}); "
+          + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
 
 
 def run(out, *, progress: bool = True) -> dict:
@@ -76,9 +91,8 @@ def run(out, *, progress: bool = True) -> dict:
   times["eval_s"] = time.perf_counter() - t0
   result = {"annotations": summary["annotations"], "eval": metrics, "time_s": times,
             "checkpoint": str(dm.checkpoint)}
-  (out / "main_job.json").write_text(json.dumps(result, indent=1))
-  print(f"\nheld-out success rate {metrics['success_rate']:.1%} over {metrics['grasps']} grasps, "
-        f"diversity {metrics['diversity']:.3g} (the held-out data's own grasps: "
-        f"{metrics['data_success_rate']:.1%}); " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
+  # Strict JSON: a NaN diversity (no scene with two successes) is written as null.
+  (out / "main_job.json").write_text(json.dumps(jsonable(result), indent=1))
+  print("\n" + summary_line(metrics, times))
   print(f"checkpoint: {dm.checkpoint} (trojax.load_checkpoint); summary: {out / 'main_job.json'}")
   return result
