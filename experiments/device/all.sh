@@ -5,6 +5,8 @@
 # DATA_S / TRAIN_S: seconds each part may take (defaults fill the 10-min command limit; pass less
 # when the session has less device time left). Each part keeps ~85 s for start-up and its record.
 DATA_S=${DATA_S:-285} TRAIN_S=${TRAIN_S:-235}
+# The data parent process only watches its 4 workers: it must not preallocate the GPU they share.
+export XLA_PYTHON_CLIENT_PREALLOCATE=false
 . experiments/device/env.sh
 nvidia-smi -L; python3 -c "import jax,mujoco;print(jax.__version__,mujoco.__version__,jax.devices())"; date
 TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -s INT $DATA_S python3 experiments/bench_data.py --preset gpu --out runs/gpu --objects 'gpu[:50]' --workers 4 --budget $((DATA_S - 85)) --iterations 8 > $OUT/data.log 2>&1

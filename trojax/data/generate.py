@@ -299,10 +299,13 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   try:
     run_units(out, units, progress=progress)
   finally:
-    times = {"stage1_s": t_stage1[0], "stages23_s": time.perf_counter() - t0 - t_stage1[0]}
-    summary = _summary(cfg, out, read_manifest(out), per_hand, times, before)
-    _write_json(out / "summary.json", summary)
-    _histograms(out)
+    # No manifest: the run failed before its first unit was recorded (in stage 1, say); a summary
+    # would have nothing to say and reading it here would hide that run's own error.
+    if (out / MANIFEST).exists():
+      times = {"stage1_s": t_stage1[0], "stages23_s": time.perf_counter() - t0 - t_stage1[0]}
+      summary = _summary(cfg, out, read_manifest(out), per_hand, times, before)
+      _write_json(out / "summary.json", summary)
+      _histograms(out)
   return summary
 
 

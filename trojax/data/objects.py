@@ -94,23 +94,30 @@ def scene_object(object_id: str):
 
 
 def _seeded_primitives(n: int, seed: int, span=(0.04, 0.09), kinds=PRIMITIVE_KINDS) -> tuple[str, ...]:
+  """n distinct primitive ids: ids round sizes to the millimetre, so two draws can name the same
+  object (the gpu set drew sphere:0.041 twice, at 12 and 43); a repeat is drawn again, which keeps every id
+  before it as it was."""
   rng = np.random.default_rng(seed)
-  out = []
-  for i in range(n):
-    kind = kinds[i % len(kinds)]
-    e = rng.uniform(*span)
-    a = np.sort(rng.uniform(0.45, 1.0, 3))[::-1] * e
-    if kind == "box":
-      out.append(primitive_id("box", *a))
-    elif kind == "sphere":
-      out.append(primitive_id("sphere", e / 2))
-    elif kind == "cylinder":
-      out.append(primitive_id("cylinder", a[1] / 2, e))
-    elif kind == "capsule":
-      out.append(primitive_id("capsule", a[1] / 2, max(e - a[1], 0.005)))
-    else:
-      out.append(primitive_id("blob", int(rng.integers(2**31)), e))
+  out: list[str] = []
+  while len(out) < n:
+    oid = _draw(rng, kinds[len(out) % len(kinds)], span)
+    if oid not in out:
+      out.append(oid)
   return tuple(out)
+
+
+def _draw(rng: np.random.Generator, kind: str, span) -> str:
+  e = rng.uniform(*span)
+  a = np.sort(rng.uniform(0.45, 1.0, 3))[::-1] * e
+  if kind == "box":
+    return primitive_id("box", *a)
+  if kind == "sphere":
+    return primitive_id("sphere", e / 2)
+  if kind == "cylinder":
+    return primitive_id("cylinder", a[1] / 2, e)
+  if kind == "capsule":
+    return primitive_id("capsule", a[1] / 2, max(e - a[1], 0.005))
+  return primitive_id("blob", int(rng.integers(2**31)), e)
 
 
 TINY = ("box:0.06,0.05,0.07", "box:0.07,0.06,0.045", "sphere:0.032", "sphere:0.038",

@@ -122,6 +122,10 @@ def run(cfg, preset: str, out, *, workers: int, budget_s: float | None = None, p
   if (out / MANIFEST).exists():
     raise TrojaxError(f"{out}: a single-process dataset folder; resume it without --workers, or use a "
                       f"new --out folder")
+  # This process only parses hands and polls manifests: JAX's default preallocation (75% of a
+  # GPU) here would leave the workers' shares unallocatable (seen on an H100, 2026-12-15).
+  # Effective while nothing in this process has created an array yet.
+  os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
   ids = object_set(cfg.objects)
   for h in cfg.hands:
     load_hand(h)  # a bad name fails before any process starts
