@@ -84,15 +84,22 @@ def test_workers_split_hands_and_spell_out_the_whole_configuration(tmp_path):
   with pytest.raises(trojax.TrojaxError, match="--workers 0"):
     workers.groups(hands, 0)
   cfg, a = generate.parse_args(["--preset", "gpu", "--out", "x", "--objects", "gpu[:5]", "--iterations", "3",
-                                "--num-envs", "64", "--seed", "7", "--grasp-types", "precision", "--workers", "2"])
-  assert a.workers == 2
+                                "--num-envs", "64", "--seed", "7", "--grasp-types", "precision", "--workers", "2",
+                                "--check-workers", "3"])
+  assert a.workers == 2 and a.check_workers == 3
   for g in parts:
-    argv = workers.child_argv(cfg, "gpu", tmp_path, g, budget_s=60.0)
+    argv = workers.child_argv(cfg, "gpu", tmp_path, g, budget_s=60.0, check_workers=a.check_workers)
     assert argv[1:3] == ["-m", "trojax.data.generate"]
     child, b = generate.parse_args(argv[3:])
     # The child runs the parent's configuration on its own hands, into its own folder.
     assert child == dataclasses.replace(cfg, hands=g)
     assert b.out == str(tmp_path / workers.folder_name(g)) and b.budget == 60.0 and b.workers == 1
+    assert b.check_workers == 3
+  with pytest.raises(SystemExit):
+    generate.parse_args(["--out", "x", "--check-workers", "0"])
+  with pytest.raises(trojax.TrojaxError, match="check_workers"):
+    generate.generate(generate.PRESETS["tiny"], tmp_path / "never", check_workers=0)
+  assert not (tmp_path / "never").exists()  # refused before anything is written
 
 
 def test_workers_summaries_merge_counts_and_recompute_yields():
@@ -121,3 +128,17 @@ def test_workers_refuse_a_folder_started_with_other_hand_groups(tmp_path):
   workers._check_groups(tmp_path / workers.GROUPS, [("a", "c"), ("b",)])
   with pytest.raises(trojax.TrojaxError, match="same --workers count"):
     workers._check_groups(tmp_path / workers.GROUPS, [("a",), ("b",), ("c",)])
+
+
+def test_object_sets_name_each_object_once():
+  """Sizes in ids are rounded, so seeded draws can repeat an id (gpu[:50] did, and every unit name
+  then clashed); named sets redraw repeats, keeping the ids before them."""
+  from trojax.data.objects import object_set
+
+  for name in ("tiny", "primitives", "gpu", "obstacles", "blobs"):
+    ids = object_set(name)
+    assert len(ids) == len(set(ids)), name
+  gpu = object_set("gpu")
+  assert gpu[:12] == object_set("gpu[:12]") and "sphere:0.041" in gpu[:43]
+  with pytest.raises(trojax.TrojaxError, match=r"repeated \(sphere:0.03\)"):
+    object_set("sphere:0.03;box:0.05,0.05,0.05;sphere:0.03")

@@ -15,7 +15,8 @@ import trojax
 from trojax.hand.library import load_description
 from trojax.scene import Scene, box, random_hull
 from trojax.sim import (REASONS, build_sim, check_grasps, closing_signs, diversity_pca, diversity_std,
-                        mjcf, protocol_targets, reference_check, reference_check_grasps)
+                        mjcf, protocol_targets, reference_check, reference_check_grasps,
+                        reference_check_scenes)
 from trojax.sim.build import fit_primitive
 from trojax.sim.check import (DISPLACED, NOT_LIFTED, PENETRATION_ENV, SUCCESS, MAX_PEN_ENV)
 from trojax.sim.grasps import close_until_contact, procedural_box_grasp
@@ -116,6 +117,24 @@ def test_c_mujoco_reference_over_processes_is_the_same(setup):
   for bad in (0, -1, 1.5, True):
     with pytest.raises(trojax.TrojaxError, match="workers"):
       reference_check_grasps(hand, setup["single"], setup["T"], setup["q"], workers=bad)
+
+
+def test_c_mujoco_reference_over_several_scenes_is_per_scene(setup):
+  """reference_check_scenes (one pool for every scene) gives each scene's own report: a second scene
+  with the box 15 mm off changes the verdicts, and chunks of one grasp each keep scene and order."""
+  hand = setup["hand"]
+  mesh, T_obj, _ = procedural_box_grasp(hand, setup["desc"])
+  T_off = T_obj.copy()
+  T_off[:3, 3] += 0.015 * T_off[:3, 0]
+  jobs = [(setup["single"], setup["T"], setup["q"]), (Scene.single(mesh, T_off), setup["T"][:3], setup["q"][:3])]
+  apart = [reference_check_grasps(hand, sc, T, q) for sc, T, q in jobs]
+  assert not np.array_equal(apart[0].displacement[:3], apart[1].displacement)  # the scenes differ
+  for workers in (1, 2):
+    together = reference_check_scenes(hand, jobs, workers=workers)
+    assert len(together) == 2
+    for a, b in zip(apart, together, strict=True):
+      for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def test_mjcf_frames_match_forward_kinematics():

@@ -45,6 +45,9 @@ class FloatingConfig:
   # Keep only the grasps that `holds` (the force protocol and the clutter protocol's object
   # penetration limit): the env's own success rule lets weak grasps through.
   validate: bool = True
+  # Processes for that check (C MuJoCo, the stage's other cost beside PPO); any count gives the
+  # same grasps.
+  check_workers: int = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,7 +131,7 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
   q = np.clip(np.asarray(ring["q"], np.float64)[filled], hand.lower, hand.upper)
   saved = np.bincount(obj, minlength=O)
   if cfg.validate and len(q):
-    keep = holds(hand, object_ids, obj, T, q, progress=progress)
+    keep = holds(hand, object_ids, obj, T, q, progress=progress, workers=cfg.check_workers)
     obj, T, q = obj[keep], T[keep], q[keep]
   last = history[-min(WINDOW, len(history)):]
   succ = sum(np.asarray(h["terminal_sum/success_by_object"]) for h in last)
@@ -138,10 +141,12 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
                         tuple(_steps_to_half(history, O)), len(history), rate, history, saved)
 
 
-def holds(hand, object_ids, object_index, T_object_root, q, *, progress: bool = False) -> np.ndarray:
+def holds(hand, object_ids, object_index, T_object_root, q, *, progress: bool = False,
+          workers: int = 1) -> np.ndarray:
   """(G,) bool: the grasp passes the force protocol with its object alone (C MuJoCo, which needs no
   compile: tens of milliseconds a grasp) and penetrates it by at most the clutter protocol's
-  limit, so that a grasp kept can pass both checks trojax judges grasps by.
+  limit, so that a grasp kept can pass both checks trojax judges grasps by. workers: processes
+  for the check, one pool over every object (the verdicts are the same with any count).
 
   On the tiny preset's objects (procedural:1, 12 PPO iterations) about one saved episode in eight
   passes: the env counts a success when the object stays within MAX_SLIP over a short lift, and
@@ -149,15 +154,14 @@ def holds(hand, object_ids, object_index, T_object_root, q, *, progress: bool = 
   """
   from trojax.data.objects import scene_object
   from trojax.scene.scene import Scene
-  from trojax.sim.check import MAX_PEN_OBJECT, reference_check_grasps
+  from trojax.sim.check import MAX_PEN_OBJECT, reference_check_scenes
 
   ok = np.zeros(len(q), bool)
-  for o, oid in enumerate(object_ids):
-    rows = np.flatnonzero(object_index == o)
-    if rows.size:
-      rep = reference_check_grasps(hand, Scene.single(scene_object(oid)), T_object_root[rows], q[rows],
-                                   protocol="force", progress=progress)
-      ok[rows] = rep.success & (rep.penetration_object <= MAX_PEN_OBJECT)
+  rows = [np.flatnonzero(object_index == o) for o in range(len(object_ids))]
+  jobs = [(Scene.single(scene_object(oid)), T_object_root[r], q[r]) for oid, r in zip(object_ids, rows) if r.size]
+  reps = reference_check_scenes(hand, jobs, protocol="force", progress=progress, workers=workers)
+  for r, rep in zip([r for r in rows if r.size], reps):
+    ok[r] = rep.success & (rep.penetration_object <= MAX_PEN_OBJECT)
   return ok
 
 

@@ -99,8 +99,10 @@ def _floating_path(out: Path, hand: str, grasp_type: str, k: int) -> Path:
   return out / "floating" / f"{_safe(hand)}-{grasp_type}-{k:03d}.npz"
 
 
-def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...], *, progress=True) -> dict:
-  """Floating grasps for every (type, subset) of one hand, cached on disk -> {type: [arrays]}."""
+def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...], *, progress=True,
+           check_workers: int = 1) -> dict:
+  """Floating grasps for every (type, subset) of one hand, cached on disk -> {type: [arrays]}.
+  check_workers: processes for the force check of the saved grasps (the same grasps with any)."""
   from trojax.data.floating import FloatingConfig, floating_grasps
   from trojax.hand.library import load_hand
 
@@ -114,7 +116,7 @@ def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...],
         name = f"floating/{hand_name}/{t}/{k}"
         fc = FloatingConfig(iterations=cfg.iterations, seed=unit_seed(cfg.seed, name) % (2**31),
                             ppo=dataclasses.replace(FloatingConfig().ppo, num_envs=cfg.num_envs),
-                            validate=cfg.validate)
+                            validate=cfg.validate, check_workers=check_workers)
         if progress:
           print(f"stage 1: {hand_name} {t} grasps on {len(sub)} objects, {cfg.iterations} PPO iterations")
         g = floating_grasps(hand, sub, t, fc, progress=progress)
@@ -251,7 +253,8 @@ class OutOfTime(TrojaxError):
   """The time budget ran out between units; what finished is on disk (resume to go on)."""
 
 
-def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float | None = None) -> dict:
+def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float | None = None,
+             check_workers: int = 1) -> dict:
   """Run the pipeline into `out` (resuming what is there) -> the summary dict.
 
   budget_s: start no unit after this many seconds; then raise OutOfTime (finished units kept,
@@ -268,6 +271,8 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   bad = [t for t in cfg.grasp_types if t not in GRASP_TYPES]
   if bad:
     raise TrojaxError(f"grasp types {bad}: expected a subset of {GRASP_TYPES}")
+  if isinstance(check_workers, bool) or not isinstance(check_workers, int) or check_workers < 1:
+    raise TrojaxError(f"check_workers: expected a positive int, got {check_workers!r}")
   t0 = time.perf_counter()
   if (out / GROUPS).exists():
     raise TrojaxError(f"{out}: generated with --workers (one folder per hand group inside); resume it "
@@ -283,7 +288,7 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
     if h not in per_hand:
       ts = time.perf_counter()
       try:
-        per_hand[h] = _per_object(stage1(cfg, out, h, ids, progress=progress), ids)
+        per_hand[h] = _per_object(stage1(cfg, out, h, ids, progress=progress, check_workers=check_workers), ids)
       finally:  # an interrupted stage 1 still counts as stage 1
         t_stage1[0] += time.perf_counter() - ts
     return per_hand[h]
@@ -409,7 +414,11 @@ def parse_args(argv=None) -> tuple[GenerateConfig, argparse.Namespace]:
   p.add_argument("--grasp-types", help="comma-separated subset of power,precision (default: the preset's)")
   p.add_argument("--workers", type=int, default=1, help="processes, each on its share of the hands, "
                  "into OUT/<hands>/ (trojax.data.workers; load(OUT) reads them all)")
+  p.add_argument("--check-workers", type=int, default=1, help="processes (per worker) for stage 1's "
+                 "force check of the saved grasps, C MuJoCo; the same dataset with any count")
   a = p.parse_args(argv)
+  if a.check_workers < 1:
+    p.error(f"--check-workers: expected a positive count, got {a.check_workers}")
   cfg = PRESETS[a.preset]
   over = {}
   if a.hand:
@@ -432,7 +441,7 @@ def main(argv=None) -> int:
   if a.workers != 1:
     return _main_workers(cfg, a)
   try:
-    _print_summary(generate(cfg, a.out, budget_s=a.budget))
+    _print_summary(generate(cfg, a.out, budget_s=a.budget, check_workers=a.check_workers))
   except OutOfTime as e:
     _print_summary(json.loads((Path(a.out) / "summary.json").read_text()))
     print(f"stopped: {e}; run the same command again to resume", file=sys.stderr)
@@ -448,7 +457,8 @@ def _main_workers(cfg: GenerateConfig, a) -> int:
   from trojax.data import workers
 
   try:
-    rc, summary = workers.run(cfg, a.preset, a.out, workers=a.workers, budget_s=a.budget)
+    rc, summary = workers.run(cfg, a.preset, a.out, workers=a.workers, budget_s=a.budget,
+                              check_workers=a.check_workers)
   except TrojaxError as e:
     print(f"error: {e}", file=sys.stderr)
     return 2

@@ -147,4 +147,7 @@ def object_set(name: str) -> tuple[str, ...]:
     raise TrojaxError(f"--objects {name!r}: expected one of {sorted(sets)}, NAME[:N] or ';'-separated ids")
   for i in ids:
     parse(i)
+  dup = sorted({i for i in ids if ids.count(i) > 1})
+  if dup:
+    raise TrojaxError(f"--objects {name!r}: ids repeated ({', '.join(dup)}); each object once")
   return ids

@@ -45,12 +45,13 @@ def folder_name(group: tuple[str, ...]) -> str:
   return "+".join(_safe(h) for h in group)
 
 
-def child_argv(cfg, preset: str, out: Path, group: tuple[str, ...], budget_s: float | None) -> list[str]:
+def child_argv(cfg, preset: str, out: Path, group: tuple[str, ...], budget_s: float | None,
+               check_workers: int = 1) -> list[str]:
   """The command line of one worker: the whole configuration spelled out, its hands only."""
   argv = [sys.executable, "-m", "trojax.data.generate", "--preset", preset, "--out", str(out / folder_name(group)),
           "--hand", ",".join(group), "--objects", cfg.objects, "--seed", str(cfg.seed),
           "--iterations", str(cfg.iterations), "--num-envs", str(cfg.num_envs),
-          "--grasp-types", ",".join(cfg.grasp_types)]
+          "--grasp-types", ",".join(cfg.grasp_types), "--check-workers", str(check_workers)]
   if budget_s is not None:
     argv += ["--budget", str(budget_s)]
   return argv
@@ -107,7 +108,8 @@ def _units_done(folder: Path) -> int:
   return sum(bool(u.get("done")) for u in m["units"])
 
 
-def run(cfg, preset: str, out, *, workers: int, budget_s: float | None = None, progress: bool = True) -> tuple[int, dict]:
+def run(cfg, preset: str, out, *, workers: int, budget_s: float | None = None, progress: bool = True,
+        check_workers: int = 1) -> tuple[int, dict]:
   """Generate `cfg` into `out` with one process per hand group -> (exit code, merged summary).
 
   Exit code: 0 when every worker finished, 3 when one stopped at the time budget (run again to
@@ -140,7 +142,7 @@ def run(cfg, preset: str, out, *, workers: int, budget_s: float | None = None, p
   for g in parts:
     (out / folder_name(g)).mkdir(exist_ok=True)
     log = open(out / folder_name(g) / "generate.log", "ab")
-    procs.append((g, log, subprocess.Popen(child_argv(cfg, preset, out, g, budget_s), stdout=log,
+    procs.append((g, log, subprocess.Popen(child_argv(cfg, preset, out, g, budget_s, check_workers), stdout=log,
                                            stderr=subprocess.STDOUT, env=child_env(len(parts)))))
   total = len(cfg.hands) * len(ids)
   try:

@@ -138,45 +138,72 @@ def reference_check_grasps(hand, scene: Scene, T_world_root, q, *, protocol: str
   workers > 1 splits the grasps over that many processes (spawned: each imports trojax, ~2 s,
   so it pays from a few hundred grasps on); the results are the same as with one.
   """
+  return reference_check_scenes(hand, [(scene, T_world_root, q)], protocol=protocol, signs=signs,
+                                options=options, description=description, progress=progress,
+                                workers=workers)[0]
+
+
+def reference_check_scenes(hand, jobs, *, protocol: str = "force", signs=None,
+                           options: SimOptions | None = None, description=None,
+                           progress: bool = False, workers: int = 1) -> list[GraspReport]:
+  """reference_check_grasps for one hand in several scenes: jobs [(scene, T_world_root (G,4,4),
+  q (G,J))] -> one GraspReport per job. One progress bar, and with workers > 1 one pool of
+  processes for every job, so that checking many small batches (stage 1's grasps, object by
+  object) pays the processes' start once; the results are the same as with one."""
   from tqdm import tqdm
 
   if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
     raise TrojaxError(f"workers: expected a positive int, got {workers!r}")
-  hand, T, qs, signs = _inputs(hand, scene, T_world_root, q, protocol, signs)
-  sim = build_sim(hand, _description(hand, description), scene, protocol, options or SimOptions())
-  args = _reference_inputs(sim, signs, T, qs)
-  bar = tqdm(total=len(T), desc=f"{protocol} check (C MuJoCo)", disable=not progress)
-  if workers == 1:
-    rows = []
-    for g in range(len(T)):
-      rows.append(_reference_run(*_grasp(args, g)))
-      bar.update(1)
-  else:
-    rows = _reference_pool(args, workers, bar)
+  batches = []
+  for scene, T_world_root, q in jobs:
+    h, T, qs, sg = _inputs(hand, scene, T_world_root, q, protocol, signs)
+    sim = build_sim(h, _description(h, description), scene, protocol, options or SimOptions())
+    batches.append(_reference_inputs(sim, sg, T, qs))
+  bar = tqdm(total=sum(len(b[2]) for b in batches), desc=f"{protocol} check (C MuJoCo)",
+             disable=not progress)
+  rows = _reference_rows(batches, workers, bar)
   bar.close()
+  return [_report(r) for r in rows]
+
+
+def _report(rows: list[dict]) -> GraspReport:
   col = lambda k, dt: np.array([r[k] for r in rows], dt)
   return GraspReport(col("success", bool), col("displacement", np.float64), col("penetration_object", np.float64),
                      col("penetration_env", np.float64), col("contacts", np.int64), col("reason", np.int64))
 
 
-def _reference_pool(args, workers: int, bar) -> list[dict]:
-  """_reference_run over contiguous chunks of the grasps in `workers` spawned processes, in order."""
+def _reference_rows(batches: list, workers: int, bar) -> list[list[dict]]:
+  """_reference_run for every grasp of every _reference_inputs batch -> rows per batch, in grasp
+  order; with workers > 1 in contiguous chunks over that many spawned processes."""
+  if workers == 1:
+    out = []
+    for args in batches:
+      out.append([])
+      for g in range(len(args[2])):
+        out[-1].append(_reference_run(*_grasp(args, g)))
+        bar.update(1)
+    return out
   import concurrent.futures
   import multiprocessing
 
-  host, num_joints, *per_grasp = args
-  G = len(per_grasp[0])
-  # Spawn, not fork: the parent has jax's threads running. A few chunks per worker balance the load.
-  bounds = np.linspace(0, G, min(G, 4 * workers) + 1).astype(int)
+  # About four chunks per process over all batches balance the load; a chunk never spans two
+  # batches (each carries its own model). Spawn, not fork: the parent has jax's threads running.
+  size = max(1, -(-sum(len(b[2]) for b in batches) // (4 * workers)))
   ctx = multiprocessing.get_context("spawn")
+  out = [[] for _ in batches]
   with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-    futures = [pool.submit(_reference_chunk, (host, num_joints, *(a[lo:hi] for a in per_grasp)))
-               for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
-    out = []
-    for f in futures:  # in submission order, so rows stay in grasp order
-      out.extend(f.result())
-      bar.update(len(out) - bar.n)
+    futures = [(i, pool.submit(_reference_chunk, _slice(args, lo, lo + size)))
+               for i, args in enumerate(batches) for lo in range(0, len(args[2]), size)]
+    for i, f in futures:  # in submission order, so rows stay in grasp order
+      rows = f.result()
+      out[i].extend(rows)
+      bar.update(len(rows))
   return out
+
+
+def _slice(args, lo: int, hi: int) -> tuple:
+  host, num_joints, *per_grasp = args
+  return (host, num_joints, *(a[lo:hi] for a in per_grasp))
 
 
 def _reference_chunk(args) -> list[dict]:
