@@ -139,6 +139,8 @@ def test_object_sets_name_each_object_once():
     ids = object_set(name)
     assert len(ids) == len(set(ids)), name
   gpu = object_set("gpu")
-  assert gpu[:12] == object_set("gpu[:12]") and "sphere:0.041" in gpu[:43]
+  # Ids before the first repeat are those the set always had (datasets made from gpu[:16] resume).
+  assert gpu[:3] == ("box:0.0735,0.0735,0.04", "sphere:0.0328", "capsule:0.0289,0.0197")
+  assert gpu[10] == "sphere:0.041" and gpu[42] == "box:0.0597,0.0521,0.0389"
   with pytest.raises(trojax.TrojaxError, match=r"repeated \(sphere:0.03\)"):
     object_set("sphere:0.03;box:0.05,0.05,0.05;sphere:0.03")

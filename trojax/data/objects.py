@@ -94,9 +94,9 @@ def scene_object(object_id: str):
 
 
 def _seeded_primitives(n: int, seed: int, span=(0.04, 0.09), kinds=PRIMITIVE_KINDS) -> tuple[str, ...]:
-  """n distinct primitive ids: ids round sizes to the millimetre, so two draws can name the same
-  object (the gpu set drew sphere:0.041 twice, at 12 and 43); a repeat is drawn again, which keeps every id
-  before it as it was."""
+  """n distinct primitive ids. Ids round sizes to 0.1 mm, so two draws can name the same object
+  (the gpu set drew sphere:0.041 at 10 and again at 43); a repeat is drawn again, which keeps
+  every id before it as it was."""
   rng = np.random.default_rng(seed)
   out: list[str] = []
   while len(out) < n:
