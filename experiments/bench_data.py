@@ -35,6 +35,9 @@ def main(argv=None) -> int:
   except KeyboardInterrupt:  # stopped from outside (e.g. `timeout -s INT`): record what finished
     rc = 130
   out = Path(argv[argv.index("--out") + 1])
+  if not (out / "summary.json").exists():  # failed before its first unit: nothing to record
+    print(f"no {out / 'summary.json'}: the run stopped before its first unit (its log says why)")
+    return rc or 1
   s = __import__("json").loads((out / "summary.json").read_text())
   ds = load(out, partial=True)
   c = ds.columns if len(ds) else {}
