@@ -28,6 +28,7 @@ import benchlib  # noqa: E402
 def main(argv=None) -> int:
   from trojax.data import generate as gen
   from trojax.data import load
+  from trojax.errors import TrojaxError
 
   argv = list(sys.argv[1:] if argv is None else argv)
   try:
@@ -39,7 +40,11 @@ def main(argv=None) -> int:
     print(f"no {out / 'summary.json'}: the run stopped before its first unit (its log says why)")
     return rc or 1
   s = __import__("json").loads((out / "summary.json").read_text())
-  ds = load(out, partial=True)
+  try:
+    ds = load(out, partial=True)
+  except TrojaxError as e:  # e.g. every worker stopped before writing a shard
+    print(f"no dataset to read yet: {e}")
+    ds = ()
   c = ds.columns if len(ds) else {}
   means = {k: float(np.mean(c[k])) for k in ("D_obj", "D_env", "D_avg")} if len(ds) else {}
   hands = sorted(set(ds.hands)) if len(ds) else []
