@@ -182,6 +182,9 @@ def test_short_ppo_run_improves_return_and_saves_grasps_that_hold_the_force_chec
   assert np.isfinite(ret).all()
   assert ret[-3:].mean() > ret[:3].mean() + 0.2, ret
   assert 1 <= len(g.q) <= g.saved_by_object.sum()
+  # Every saved episode is either kept or rejected for one reason (moved, or held but too deep).
+  assert g.rejected_by_object.shape == (1, 2) and (g.rejected_by_object >= 0).all()
+  assert len(g.q) + g.rejected_by_object.sum() == g.saved_by_object.sum()
   R = g.T_object_root[:, :3, :3]
   np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
   assert (g.q >= hand.lower - 1e-9).all() and (g.q <= hand.upper + 1e-9).all()

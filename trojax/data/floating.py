@@ -65,6 +65,9 @@ class FloatingGrasps:
   success_rate: np.ndarray  # (O,) over the last WINDOW training iterations
   history: list  # PPO metrics per iteration (host)
   saved_by_object: np.ndarray  # (O,) int: episodes saved before validation (the rows kept are fewer)
+  # (O,2) int: saved episodes validation rejected, [moved more than 2 cm under the force protocol,
+  # held but penetrating the object more than 5 mm]; zeros when not validated.
+  rejected_by_object: np.ndarray | None = None
 
 
 def _steps_to_half(history: list, num_objects: int) -> list:
@@ -130,15 +133,22 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
   T = _orthonormalise(np.asarray(ring["T_object_root"])[filled])
   q = np.clip(np.asarray(ring["q"], np.float64)[filled], hand.lower, hand.upper)
   saved = np.bincount(obj, minlength=O)
+  rejected = np.zeros((O, 2), np.int64)
   if cfg.validate and len(q):
-    keep = holds(hand, object_ids, obj, T, q, progress=progress, workers=cfg.check_workers)
+    held, moved, deep = _verdicts(hand, object_ids, obj, T, q, progress=progress, workers=cfg.check_workers)
+    keep = held & ~deep
+    rejected = np.stack([np.bincount(obj[~held], minlength=O), np.bincount(obj[held & deep], minlength=O)], 1)
+    if progress:  # why the env's successes fail: the lead for stage 1's yield
+      print(f"validation: kept {keep.sum()} of {len(q)} saved; moved > 2 cm {(~held).sum()} "
+            f"(median {np.median(moved[~held]) * 100 if (~held).any() else 0:.1f} cm), held but > 5 mm "
+            f"into the object {(held & deep).sum()}")
     obj, T, q = obj[keep], T[keep], q[keep]
   last = history[-min(WINDOW, len(history)):]
   succ = sum(np.asarray(h["terminal_sum/success_by_object"]) for h in last)
   eps = sum(np.asarray(h["terminal_sum/episodes_by_object"]) for h in last)
   rate = np.asarray(succ, np.float64) / np.maximum(np.asarray(eps, np.float64), 1)
   return FloatingGrasps(hand.name, grasp_type, tuple(object_ids), obj, T, q,
-                        tuple(_steps_to_half(history, O)), len(history), rate, history, saved)
+                        tuple(_steps_to_half(history, O)), len(history), rate, history, saved, rejected)
 
 
 def holds(hand, object_ids, object_index, T_object_root, q, *, progress: bool = False,
@@ -152,17 +162,25 @@ def holds(hand, object_ids, object_index, T_object_root, q, *, progress: bool = 
   passes: the env counts a success when the object stays within MAX_SLIP over a short lift, and
   the protocols reopen the fingers 25% and reclose them onto a free object.
   """
+  held, _, deep = _verdicts(hand, object_ids, object_index, T_object_root, q, progress=progress, workers=workers)
+  return held & ~deep
+
+
+def _verdicts(hand, object_ids, object_index, T_object_root, q, *, progress: bool, workers: int):
+  """-> (held (G,) bool: the force protocol's success, displacement (G,) m, deep (G,) bool: object
+  penetration over the clutter protocol's limit), each grasp with its object alone."""
   from trojax.data.objects import scene_object
   from trojax.scene.scene import Scene
   from trojax.sim.check import MAX_PEN_OBJECT, reference_check_scenes
 
-  ok = np.zeros(len(q), bool)
-  rows = [np.flatnonzero(object_index == o) for o in range(len(object_ids))]
-  jobs = [(Scene.single(scene_object(oid)), T_object_root[r], q[r]) for oid, r in zip(object_ids, rows) if r.size]
+  held, moved, deep = np.zeros(len(q), bool), np.zeros(len(q)), np.zeros(len(q), bool)
+  rows = [(oid, np.flatnonzero(object_index == o)) for o, oid in enumerate(object_ids)]
+  rows = [(oid, r) for oid, r in rows if r.size]
+  jobs = [(Scene.single(scene_object(oid)), T_object_root[r], q[r]) for oid, r in rows]
   reps = reference_check_scenes(hand, jobs, protocol="force", progress=progress, workers=workers)
-  for r, rep in zip([r for r in rows if r.size], reps):
-    ok[r] = rep.success & (rep.penetration_object <= MAX_PEN_OBJECT)
-  return ok
+  for (_, r), rep in zip(rows, reps):
+    held[r], moved[r], deep[r] = rep.success, rep.displacement, rep.penetration_object > MAX_PEN_OBJECT
+  return held, moved, deep
 
 
 def _orthonormalise(T: np.ndarray) -> np.ndarray:

@@ -125,7 +125,7 @@ def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...],
                           for h in g.history], np.float64)
         _save_npz(path, object_ids=np.array(sub), object_index=g.object_index, T_object_root=g.T_object_root,
                   q=g.q, steps_to_half=steps, budget=np.int64(g.budget), success_rate=g.success_rate,
-                  curve=curve, saved_by_object=g.saved_by_object)
+                  curve=curve, saved_by_object=g.saved_by_object, rejected_by_object=g.rejected_by_object)
       with np.load(path) as z:
         if cfg.validate and "saved_by_object" not in z.files:
           raise TrojaxError(f"{path}: stage-1 grasps from before validation (no saved_by_object); "
@@ -155,9 +155,9 @@ def _save_npz(path: Path, **arrays) -> None:
 
 
 def _per_object(results: dict, ids: tuple[str, ...]) -> dict:
-  """{object id: {'grasps': {type: (T_object_root (G,4,4), q (G,J))}, 'saved': int, 'steps': {type: int|None},
-  'budget': int}}."""
-  out = {i: {"grasps": {}, "saved": 0, "steps": {}, "budget": 0} for i in ids}
+  """{object id: {'grasps': {type: (T_object_root (G,4,4), q (G,J))}, 'saved': int, 'moved': int,
+  'deep': int (saved episodes validation rejected, by why), 'steps': {type: int|None}, 'budget': int}}."""
+  out = {i: {"grasps": {}, "saved": 0, "moved": 0, "deep": 0, "steps": {}, "budget": 0} for i in ids}
   for t, parts in results.items():
     for p in parts:
       sub = [str(s) for s in p["object_ids"]]
@@ -166,6 +166,9 @@ def _per_object(results: dict, ids: tuple[str, ...]) -> dict:
         out[oid]["grasps"][t] = (p["T_object_root"][sel], p["q"][sel])
         # Episodes saved before validation (stage-1 files from before it: the rows themselves).
         out[oid]["saved"] += int(p["saved_by_object"][k]) if "saved_by_object" in p else int(sel.sum())
+        if "rejected_by_object" in p:  # stage-1 files from before 2026-12-15 lack it
+          out[oid]["moved"] += int(p["rejected_by_object"][k, 0])
+          out[oid]["deep"] += int(p["rejected_by_object"][k, 1])
         s = int(p["steps_to_half"][k])
         out[oid]["steps"][t] = None if s < 0 else s
         out[oid]["budget"] = max(out[oid]["budget"], int(p["budget"]))
@@ -185,7 +188,8 @@ def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: s
 
   hand = load_hand(hand_name)
   rng = np.random.default_rng(unit_seed(cfg.seed, name))
-  counts = {"floating_saved": floating["saved"], "floating": 0, "tabletop_candidates": 0, "tabletop": 0,
+  counts = {"floating_saved": floating["saved"], "floating_rejected_moved": floating["moved"],
+            "floating_rejected_deep": floating["deep"], "floating": 0, "tabletop_candidates": 0, "tabletop": 0,
             "clutter_tried": 0, "clutter_built": 0, "clutter": 0, "obstacles_kept": 0}
   T_or, qs, types = [], [], []
   for t, (T, q) in sorted(floating["grasps"].items()):
