@@ -67,7 +67,7 @@ class FloatingGrasps:
   saved_by_object: np.ndarray  # (O,) int: episodes saved before validation (the rows kept are fewer)
   # (O,2) int: saved episodes validation rejected, [moved more than 2 cm under the force protocol,
   # held but penetrating the object more than 5 mm]; zeros when not validated.
-  rejected_by_object: np.ndarray | None = None
+  rejected_by_object: np.ndarray
 
 
 def _steps_to_half(history: list, num_objects: int) -> list:
@@ -139,9 +139,9 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
     keep = held & ~deep
     rejected = np.stack([np.bincount(obj[~held], minlength=O), np.bincount(obj[held & deep], minlength=O)], 1)
     if progress:  # why the env's successes fail: the lead for stage 1's yield
-      print(f"validation: kept {keep.sum()} of {len(q)} saved; moved > 2 cm {(~held).sum()} "
-            f"(median {np.median(moved[~held]) * 100 if (~held).any() else 0:.1f} cm), held but > 5 mm "
-            f"into the object {(held & deep).sum()}")
+      n_moved, n_deep = rejected.sum(0)
+      print(f"validation: kept {keep.sum()} of {len(q)} saved; moved > 2 cm {n_moved} (median "
+            f"{np.median(moved[~held]) * 100 if n_moved else 0:.1f} cm), held but > 5 mm into the object {n_deep}")
     obj, T, q = obj[keep], T[keep], q[keep]
   last = history[-min(WINDOW, len(history)):]
   succ = sum(np.asarray(h["terminal_sum/success_by_object"]) for h in last)
