@@ -195,7 +195,8 @@ def test_short_ppo_run_improves_return_and_saves_grasps_that_hold_the_force_chec
   k = min(4, len(g.q))
   rep = check_grasps(hand, Scene.single(scene_object(BOX)), g.T_object_root[:k], g.q[:k], protocol="force")
   # At least 3 of 4: a free object reclosed on is chaotic enough that float32 and float64 part on
-  # a marginal grasp (seen: 3 of 4). Unvalidated saves hold about 1 in 8 (trojax.data.floating),
-  # which would pass this with a chance under 1%.
+  # a marginal grasp (seen: 3 of 4). Unvalidated relaxed saves hold about 1 in 2 on the tiny preset
+  # (trojax.data.floating), which would pass this with a chance of about 1 in 3: the test is that
+  # the two implementations agree on validated grasps, not that validation selects.
   assert np.asarray(rep.success).sum() >= 3 * k / 4, rep.summary()
   assert (np.asarray(rep.penetration_object) <= 0.005 + 1e-3).all()

@@ -6,8 +6,10 @@ reward hook inside the jitted iteration adds the diversity bonus (trojax.data.re
 every training episode that succeeded into a ring buffer (SAVE_CAPACITY): the wrist pose
 relative to the object after lifting (trojax.sim.grasp_env.SAVE_STEP), the joint values then,
 the object and the iteration. Saving from the training rollouts, as the supplementary's pipeline
-does, costs no second compiled program. The saved grasps are then validated (`holds`: the force
-protocol in C MuJoCo, FloatingConfig.validate) and only those that hold are returned.
+does, costs no second compiled program. The saved grasps are then relaxed for the protocol's
+start (trojax.sim.relax, FloatingConfig.relax: fingers opened to at most 3 mm into the object,
+the wrist backed off where the palm overlaps it), validated (`holds`: the force protocol in C
+MuJoCo, FloatingConfig.validate), and only those that hold are returned.
 
 Object difficulty input (D_obj): for each object, the PPO iteration at which the policy first
 reached SUCCESS_HALF = 50% success on it, measured over a window of the last WINDOW iterations'
@@ -48,6 +50,10 @@ class FloatingConfig:
   # Processes for that check (C MuJoCo, the stage's other cost beside PPO); any count gives the
   # same grasps.
   check_workers: int = 1
+  # Back each saved wrist off the object where the hand overlaps it at the force protocol's start
+  # (trojax.sim.relax): grasps saved under load, checked without gravity (3x the grasps held on
+  # the tiny preset).
+  relax: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,6 +140,8 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
   q = np.clip(np.asarray(ring["q"], np.float64)[filled], hand.lower, hand.upper)
   saved = np.bincount(obj, minlength=O)
   rejected = np.zeros((O, 2), np.int64)
+  if cfg.relax and len(q):
+    T, q = _relaxed(hand, object_ids, obj, T, q, progress)
   if cfg.validate and len(q):
     held, moved, deep = _verdicts(hand, object_ids, obj, T, q, progress=progress, workers=cfg.check_workers)
     keep = held & ~deep
@@ -151,6 +159,33 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
                         tuple(_steps_to_half(history, O)), len(history), rate, history, saved, rejected)
 
 
+def _relaxed(hand, object_ids, object_index, T_object_root, q, progress: bool) -> tuple:
+  """(T_object_root, q) relaxed for the force protocol's start, object by object (trojax.sim.relax)."""
+  from trojax.sim.relax import relax_scenes
+
+  rows, jobs = _jobs(object_ids, object_index, T_object_root, q)
+  T, q, shift = T_object_root.copy(), q.copy(), np.zeros(len(q))
+  opened = np.zeros(len(q), bool)
+  for r, (T_r, q_r, shift_r) in zip(rows, relax_scenes(hand, jobs)):
+    opened[r] = np.any(q_r != q[r], axis=-1)
+    T[r], q[r], shift[r] = T_r, q_r, shift_r
+  if progress:
+    moved = shift > 0
+    print(f"relax: opened {opened.sum()} of {len(q)} saved grasps' fingers to at most 3 mm into the object; "
+          f"backed {moved.sum()} wrists off it (median {np.median(shift[moved]) * 1000 if moved.any() else 0:.1f} mm)")
+  return T, q
+
+
+def _jobs(object_ids, object_index, T_object_root, q) -> tuple[list, list]:
+  """Grasps grouped by object -> (row indices per object present, [(Scene.single(object), T, q)])."""
+  from trojax.data.objects import scene_object
+  from trojax.scene.scene import Scene
+
+  rows = [(oid, np.flatnonzero(object_index == o)) for o, oid in enumerate(object_ids)]
+  rows = [(oid, r) for oid, r in rows if r.size]
+  return [r for _, r in rows], [(Scene.single(scene_object(oid)), T_object_root[r], q[r]) for oid, r in rows]
+
+
 def holds(hand, object_ids, object_index, T_object_root, q, *, progress: bool = False,
           workers: int = 1) -> np.ndarray:
   """(G,) bool: the grasp passes the force protocol with its object alone (C MuJoCo, which needs no
@@ -158,9 +193,10 @@ def holds(hand, object_ids, object_index, T_object_root, q, *, progress: bool = 
   limit, so that a grasp kept can pass both checks trojax judges grasps by. workers: processes
   for the check, one pool over every object (the verdicts are the same with any count).
 
-  On the tiny preset's objects (procedural:1, 12 PPO iterations) about one saved episode in eight
-  passes: the env counts a success when the object stays within MAX_SLIP over a short lift, and
-  the protocols reopen the fingers 25% and reclose them onto a free object.
+  On the tiny preset's objects (procedural:1, 12 PPO iterations) about one saved episode in seven
+  passes as saved, and 110 of 237 once relaxed (trojax.sim.relax, 2026-12-16): the env counts a
+  success when the object stays within MAX_SLIP over a short lift under its weight, and the
+  protocols reopen the fingers 25% and reclose them onto a free object without gravity.
   """
   held, _, deep = _verdicts(hand, object_ids, object_index, T_object_root, q, progress=progress, workers=workers)
   return held & ~deep
@@ -169,16 +205,12 @@ def holds(hand, object_ids, object_index, T_object_root, q, *, progress: bool = 
 def _verdicts(hand, object_ids, object_index, T_object_root, q, *, progress: bool, workers: int):
   """-> (held (G,) bool: the force protocol's success, displacement (G,) m, deep (G,) bool: object
   penetration over the clutter protocol's limit), each grasp with its object alone."""
-  from trojax.data.objects import scene_object
-  from trojax.scene.scene import Scene
   from trojax.sim.check import MAX_PEN_OBJECT, reference_check_scenes
 
   held, moved, deep = np.zeros(len(q), bool), np.zeros(len(q)), np.zeros(len(q), bool)
-  rows = [(oid, np.flatnonzero(object_index == o)) for o, oid in enumerate(object_ids)]
-  rows = [(oid, r) for oid, r in rows if r.size]
-  jobs = [(Scene.single(scene_object(oid)), T_object_root[r], q[r]) for oid, r in rows]
+  rows, jobs = _jobs(object_ids, object_index, T_object_root, q)
   reps = reference_check_scenes(hand, jobs, protocol="force", progress=progress, workers=workers)
-  for (_, r), rep in zip(rows, reps):
+  for r, rep in zip(rows, reps):
     held[r], moved[r], deep[r] = rep.success, rep.displacement, rep.penetration_object > MAX_PEN_OBJECT
   return held, moved, deep
 
