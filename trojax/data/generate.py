@@ -67,9 +67,11 @@ class GenerateConfig:
 
 PRESETS = {
     # CPU: one procedural three-finger hand, six primitives, power grasps only (a second policy
-    # would compile a second program: minutes on two cores), 16 drops per object.
+    # would compile a second program: minutes on two cores), 16 drops per object. Four floating
+    # grasps per object: since stage 1 relaxes its grasps (18 kept per object, not 4), eight made
+    # stages 2-3 60 s slower (296 s against 237 s on 2 cores, 2026-12-16) for 10 annotations, not 11.
     "tiny": GenerateConfig(hands=("procedural:1",), objects="tiny", grasp_types=("power",),
-                           iterations=12, num_envs=128, resting_poses=16, floating_per_object=8,
+                           iterations=12, num_envs=128, resting_poses=16, floating_per_object=4,
                            tabletop_per_object=4, scene_group=4, num_obstacles=15,
                            obstacle_pool="primitives"),
     # GPU: four library hands, 128 primitives (5-10 cm), both grasp types. Mixed-kind subsets:
