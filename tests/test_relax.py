@@ -86,7 +86,8 @@ def test_pressed_fingers_open_by_the_smallest_step(grasp):
   hand, scene = grasp["hand"], grasp["scene"]
   signs = closing_signs(hand)
   moving = signs != 0
-  close_limit, open_limit = (np.where(signs > 0, hand.upper, hand.lower), np.where(signs > 0, hand.lower, hand.upper))
+  close_limit = np.where(signs > 0, hand.upper, hand.lower)
+  open_limit = np.where(signs > 0, hand.lower, hand.upper)
   q = grasp["q"] + 0.3 * (close_limit - grasp["q"]) * moving
   assert reference_check_grasps(hand, scene, grasp["T"][None], q[None]).penetration_object[0] > 0.005
   (_, Q2, _), = relax_scenes(hand, [(scene, grasp["T"][None], q[None])])

@@ -50,9 +50,9 @@ class FloatingConfig:
   # Processes for that check (C MuJoCo, the stage's other cost beside PPO); any count gives the
   # same grasps.
   check_workers: int = 1
-  # Back each saved wrist off the object where the hand overlaps it at the force protocol's start
-  # (trojax.sim.relax): grasps saved under load, checked without gravity (3x the grasps held on
-  # the tiny preset).
+  # Relax each saved grasp for the force protocol's start (trojax.sim.relax: fingers opened to at
+  # most 3 mm into the object, the wrist backed off any overlap): grasps are saved under load and
+  # checked without gravity (3.4x the grasps kept on the tiny preset).
   relax: bool = True
 
 
@@ -161,7 +161,7 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
 
 def _relaxed(hand, object_ids, object_index, T_object_root, q, progress: bool) -> tuple:
   """(T_object_root, q) relaxed for the force protocol's start, object by object (trojax.sim.relax)."""
-  from trojax.sim.relax import relax_scenes
+  from trojax.sim.relax import MAX_DEPTH, relax_scenes
 
   rows, jobs = _jobs(object_ids, object_index, T_object_root, q)
   T, q, shift = T_object_root.copy(), q.copy(), np.zeros(len(q))
@@ -171,8 +171,10 @@ def _relaxed(hand, object_ids, object_index, T_object_root, q, progress: bool) -
     T[r], q[r], shift[r] = T_r, q_r, shift_r
   if progress:
     moved = shift > 0
-    print(f"relax: opened {opened.sum()} of {len(q)} saved grasps' fingers to at most 3 mm into the object; "
-          f"backed {moved.sum()} wrists off it (median {np.median(shift[moved]) * 1000 if moved.any() else 0:.1f} mm)")
+    median = np.median(shift[moved]) * 1000 if moved.any() else 0.0
+    print(f"relax: opened {opened.sum()} of {len(q)} saved grasps' fingers to at most "
+          f"{MAX_DEPTH * 1000:.0f} mm into the object; backed {moved.sum()} wrists off it "
+          f"(median {median:.1f} mm)")
   return T, q
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 
+import mujoco
 import numpy as np
 
 from trojax.sim import check
@@ -29,7 +30,7 @@ from trojax.sim.closing import protocol_targets
 
 OPENINGS = (0.0, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15)
 MAX_DEPTH = 0.003  # m: under the clutter protocol's 5 mm, with room for the reclosing squeeze
-MARGIN = 5e-4  # m past the deepest overlap (0.5 mm held 135 of 237 on the tiny preset, 1 mm 126)
+MARGIN = 5e-4  # m past the deepest overlap (backing off alone held 135 of 237 on the tiny preset; 1 mm: 126)
 ITERATIONS = 4
 
 
@@ -78,8 +79,6 @@ def _back_off(sim, T, v_start) -> np.ndarray:
 
 
 def _data(sim, T):
-  import mujoco
-
   m = copy.copy(sim.model)
   m.body_quat[sim.root_body] = check._mat_to_quat(T[None, :3, :3])[0]
   return mujoco.MjData(m), m
@@ -88,8 +87,6 @@ def _data(sim, T):
 def _overlap(sim, m, d, values, wrist):
   """The deepest hand-object overlap with the hand's links at `values` (L,) and the wrist at
   `wrist` (3,) -> (depth m, unit normal from the object toward the hand), or None."""
-  import mujoco
-
   m.body_pos[sim.root_body] = wrist
   d.qpos[sim.hand_qpos] = values[sim.hand_links]
   mujoco.mj_forward(m, d)
