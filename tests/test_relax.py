@@ -33,8 +33,8 @@ def grasp():
 
 
 def _start_overlap(g, T, q) -> float:
-  """Deepest hand-object overlap (m, 0 when apart) at the force protocol's start, from the
-  compiled model and jax's joint_values: not relax's own numpy path."""
+  """Deepest hand-object overlap (m, 0 when apart) at the force protocol's start, by a contact
+  scan of its own on a fresh copy of the compiled model (not relax's search)."""
   hand = g["hand"]
   sim = build_sim(hand, g["desc"], g["scene"], "force", SimOptions())
   start = protocol_targets(hand, q, closing_signs(hand))[0]

@@ -105,8 +105,13 @@ def protocol_targets(hand, q, signs):
   lower, upper = np.asarray(hand.lower), np.asarray(hand.upper)
   signs = np.asarray(signs)
   close_limit = np.where(signs > 0, upper, lower)
-  open_limit = np.where(signs > 0, lower, upper)
-  moving = signs != 0
-  start = q + OPEN_FRACTION * (open_limit - q) * moving
-  target = q + CLOSE_FRACTION * (close_limit - q) * moving
-  return start, target
+  target = q + CLOSE_FRACTION * (close_limit - q) * (signs != 0)
+  return opened(hand, q, signs, OPEN_FRACTION), target
+
+
+def opened(hand, q, signs, fraction):
+  """(..., J) q moved `fraction` of the way toward each joint's opening limit; joints without a
+  closing direction stay. numpy and jax alike; fraction broadcasts against q's leading axes."""
+  signs = np.asarray(signs)
+  open_limit = np.where(signs > 0, np.asarray(hand.lower), np.asarray(hand.upper))
+  return q + fraction * (open_limit - q) * (signs != 0)

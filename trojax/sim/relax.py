@@ -14,19 +14,22 @@ that failed had no contact left after closing, and the relaxation below raised t
    the protocol's start moves it) at which no finger is more than MAX_DEPTH into the object.
 2. Back off: at that q's protocol start, the wrist moved along the deepest hand-object contact's
    normal by its depth plus MARGIN, repeated until nothing overlaps (at most ITERATIONS times).
-A grasp that already starts clean is returned unchanged.
+A grasp that already starts clean is returned unchanged. Link values come from
+trojax.hand.model.joint_values, as in the check's own C MuJoCo run.
 """
 
 from __future__ import annotations
 
 import copy
 
+import jax
 import mujoco
 import numpy as np
 
+from trojax.hand.model import joint_values
 from trojax.sim import check
 from trojax.sim.build import SimOptions, build_sim
-from trojax.sim.closing import protocol_targets
+from trojax.sim.closing import opened, protocol_targets
 
 OPENINGS = (0.0, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15)
 MAX_DEPTH = 0.003  # m: under the clutter protocol's 5 mm, with room for the reclosing squeeze
@@ -39,58 +42,66 @@ def relax_scenes(hand, jobs, *, signs=None, options: SimOptions | None = None,
   """jobs [(scene, T_world_root (G,4,4), q (G,J))] -> per job (T_world_root (G,4,4), q (G,J),
   shift (G,) m: how far each wrist moved). The scene's object alone counts (the force
   protocol's scene)."""
-  out = []
+  h, prepared = check._hand(hand), []
   for scene, T_world_root, q in jobs:
-    h, T, qs, sg = check._inputs(hand, scene, T_world_root, q, "force", signs)
+    _, T, qs, sg = check._inputs(h, scene, T_world_root, q, "force", signs)
     sim = build_sim(h, check._description(h, description), scene, "force", options or SimOptions())
-    qs = np.array([_open(sim, h, sg, T[g], qs[g]) for g in range(len(T))]).reshape(qs.shape)
-    v_start = _link_values(h, protocol_targets(h, qs, sg)[0])
-    moved = np.array([_back_off(sim, T[g], v_start[g]) for g in range(len(T))]).reshape(-1, 3)
+    cand = opened(h, qs[:, None], sg, np.asarray(OPENINGS)[:, None])  # (G,K,J): every opening
+    prepared.append((sim, T, cand, np.stack([cand, protocol_targets(h, cand, sg)[0]])))
+  if not prepared:
+    return []
+  # Link values of every job at once: one vmapped call, not one per job (each its own trace).
+  values = _values(h, np.concatenate([v.reshape(-1, v.shape[-1]) for *_, v in prepared]))
+  out, lo = [], 0
+  for sim, T, cand, both in prepared:
+    n = both[..., 0].size
+    grasp, start = values[lo:lo + n].reshape(both.shape[:-1] + values.shape[-1:])
+    lo += n
+    geoms = set(map(int, sim.hand_geoms)), set(map(int, sim.object_geoms))
+    picks = [_relax(sim, geoms, T[g], grasp[g], start[g]) for g in range(len(T))]
+    k = np.array([p[0] for p in picks], np.int64)
+    moved = np.array([p[1] for p in picks]).reshape(-1, 3)
     T = T.copy()
     T[:, :3, 3] += moved
-    out.append((T, qs, np.linalg.norm(moved, axis=-1)))
+    out.append((T, cand[np.arange(len(T)), k], np.linalg.norm(moved, axis=-1)))
   return out
 
 
-def _open(sim, hand, signs, T, q) -> np.ndarray:
-  """(J,) q opened the least of OPENINGS that leaves every overlap at most MAX_DEPTH (the widest
-  when none does)."""
-  d, m = _data(sim, T)
-  open_limit = np.where(signs > 0, hand.lower, hand.upper)
-  for f in OPENINGS:
-    q_f = q + f * (open_limit - q) * (signs != 0)
-    deepest = _overlap(sim, m, d, _link_values(hand, q_f), T[:3, 3])
-    if deepest is None or deepest[0] <= MAX_DEPTH:
-      return q_f
-  return q_f
+def _values(hand, q) -> np.ndarray:
+  """(N,J) -> (N,L) link joint values."""
+  return np.asarray(jax.vmap(lambda v: joint_values(hand, v))(q))
 
 
-def _back_off(sim, T, v_start) -> np.ndarray:
-  """(3,) world translation that takes the hand at its start configuration off the object."""
-  d, m = _data(sim, T)
+def _relax(sim, geoms, T, values, starts) -> tuple[int, np.ndarray]:
+  """One grasp, its links at every opening's grasp (K,L) and protocol start (K,L) -> (the opening
+  picked: the least that leaves every overlap at most MAX_DEPTH, else the widest; (3,) world
+  translation that takes the hand at that start off the object)."""
+  m = copy.copy(sim.model)
+  m.body_quat[sim.root_body] = check._mat_to_quat(T[None, :3, :3])[0]
+  d = mujoco.MjData(m)
+  k = next((k for k, v in enumerate(values) if _fits(_overlap(sim, m, d, geoms, v, T[:3, 3]))),
+           len(values) - 1)
   shift = np.zeros(3)
   for _ in range(ITERATIONS):
-    deepest = _overlap(sim, m, d, v_start, T[:3, 3] + shift)
+    deepest = _overlap(sim, m, d, geoms, starts[k], T[:3, 3] + shift)
     if deepest is None:
       break
     depth, normal = deepest
     shift += normal * (depth + MARGIN)
-  return shift
+  return k, shift
 
 
-def _data(sim, T):
-  m = copy.copy(sim.model)
-  m.body_quat[sim.root_body] = check._mat_to_quat(T[None, :3, :3])[0]
-  return mujoco.MjData(m), m
+def _fits(deepest) -> bool:
+  return deepest is None or deepest[0] <= MAX_DEPTH
 
 
-def _overlap(sim, m, d, values, wrist):
+def _overlap(sim, m, d, geoms, values, wrist):
   """The deepest hand-object overlap with the hand's links at `values` (L,) and the wrist at
   `wrist` (3,) -> (depth m, unit normal from the object toward the hand), or None."""
+  hand_g, obj_g = geoms
   m.body_pos[sim.root_body] = wrist
   d.qpos[sim.hand_qpos] = values[sim.hand_links]
   mujoco.mj_forward(m, d)
-  hand_g, obj_g = set(map(int, sim.hand_geoms)), set(map(int, sim.object_geoms))
   best = None
   for c in d.contact[:d.ncon]:
     g1, g2 = int(c.geom1), int(c.geom2)
@@ -99,11 +110,3 @@ def _overlap(sim, m, d, values, wrist):
         # MuJoCo's contact normal points from geom1 to geom2.
         best = (-float(c.dist), np.array(c.frame[:3]) * (1.0 if g1 in obj_g else -1.0))
   return best
-
-
-def _link_values(hand, q) -> np.ndarray:
-  """trojax.hand.model.joint_values in numpy over leading axes: (..., J) -> (..., L)."""
-  q = np.asarray(q, np.float64)
-  q_ext = np.concatenate([q, np.zeros(q.shape[:-1] + (1,))], -1)
-  src = np.asarray(hand.source)
-  return np.asarray(hand.multiplier) * q_ext[..., src] + np.asarray(hand.offset) * (src >= 0)
