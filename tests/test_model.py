@@ -342,3 +342,24 @@ def test_flop_count_matches_xla(mode, tiny, scene_nodes, hand):
   cost = compiled.cost_analysis()
   cost = cost[0] if isinstance(cost, (list, tuple)) else cost
   assert abs(cost["flops"] / denoiser.flops(cfg) - 1) < 0.1
+
+
+def _xla_flops(fn, *args):
+  cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+  return (cost[0] if isinstance(cost, (list, tuple)) else cost)["flops"]
+
+
+def test_flop_count_shares_the_scene_among_batched_graphs(tiny, scene_nodes, hand):
+  """What vmap computes once per scene and timestep: XLA's saving per graph at B = 4 is the count's."""
+  scene, frame = scene_nodes
+  links = graph.link_inputs(hand.features)
+  cfg = dataclasses.replace(tiny.config.denoiser, scan_layers=False)
+  one = lambda p, x: denoiser.apply(p, cfg, x, 5, links, scene, frame.scale)
+  x = jnp.zeros((4, 25, 9), jnp.float32)
+  per_graph = {1: _xla_flops(one, tiny.denoiser, x[0]),
+               4: _xla_flops(jax.vmap(one, in_axes=(None, 0)), tiny.denoiser, x) / 4}
+  K = scene.obj_centre.shape[0] + scene.env_centre.shape[0]
+  count = {b: denoiser.flops(cfg, scene_nodes=K, graphs_per_scene=b, graphs_per_timestep=b) for b in (1, 4)}
+  saving = per_graph[1] - per_graph[4]
+  assert saving > 0.02 * per_graph[1]  # the property is not lost in the noise of the counts
+  assert abs(saving / (count[1] - count[4]) - 1) < 0.05

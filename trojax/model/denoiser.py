@@ -210,22 +210,32 @@ def apply(p: dict, cfg: DenoiserConfig, x_Gx9, t, links: graph.LinkInputs,
   return eps.astype(jnp.float32) * links.mask[:, None]
 
 
-def flops(cfg: DenoiserConfig, *, links: int = 25, scene_nodes: int = 50) -> int:
-  """Multiply-add FLOPs (2 per MAC) of one graph forward, counted from the shapes above."""
+def flops(cfg: DenoiserConfig, *, links: int = 25, scene_nodes: int = 50,
+          graphs_per_scene: int = 1, graphs_per_timestep: int = 1) -> float:
+  """Multiply-add FLOPs (2 per MAC) of one graph forward, counted from the shapes above.
+
+  The scene's and hand's own work (the scene nodes' projection, each scene block's key / value
+  projections, the link geometry MLP) and the timestep's (time MLP, adaLN modulations) do not depend on the noisy poses: a vmap over graphs
+  that share them does that work once (vmap batches only what depends on the batched input).
+  A DDIM step shares both among a scene's grasps; training shares the scene among its N_t noised
+  copies. This is the model-FLOPs count for utilisation: on the GPU, XLA's cost analysis counts
+  a cuBLAS matmul as a few FLOPs (jax-ml/jax#22249); on the CPU it agrees with this count (tests).
+  """
   D, E, H, F, G, K = cfg.dim, cfg.edge_dim, cfg.heads, cfg.hidden, links, scene_nodes
   mm = lambda m, *dims: 2 * m * sum(a * b for a, b in zip(dims[:-1], dims[1:]))
-  total = mm(1, D, D, D) + mm(G, graph.LINK_GEOMETRY_DIM, cfg.link_embed_dim, cfg.link_embed_dim)
-  total += mm(G, _link_in_dim(cfg), D) + mm(K, 3 + 1 + cfg.token_dim, D)
-  total += mm(G * G + G * K, graph.EDGE_DIM, E, E)
+  scene = (mm(K, 3 + 1 + cfg.token_dim, D) + cfg.layers * 2 * mm(K, D, D) +
+           mm(G, graph.LINK_GEOMETRY_DIM, cfg.link_embed_dim, cfg.link_embed_dim))
+  time = mm(1, D, D, D) + cfg.layers * 2 * mm(1, D, 6 * D) + mm(1, D, 2 * D)
+  total = mm(G, _link_in_dim(cfg), D) + mm(G * G + G * K, graph.EDGE_DIM, E, E)
 
-  def attention(keys):
-    node = mm(G, D, D) * 2 + mm(keys, D, D) * 2 + mm(G, D, F, D) + mm(1, D, 6 * D)
+  def attention(keys, project_keys=True):
+    node = mm(G, D, D) * 2 + (mm(keys, D, D) * 2 if project_keys else 0) + mm(G, D, F, D)
     if cfg.edge_attention == "dense":
       edge = 2 * mm(G * keys, E, D) + 2 * 2 * G * keys * D
     else:
       edge = 2 * mm(G, E, D) + 2 * 2 * G * keys * D + 2 * 2 * G * keys * H * E
     return node + edge
 
-  total += cfg.layers * (attention(K) + attention(G))
-  total += mm(1, D, 2 * D) + mm(G, D, *cfg.out_dims, 3) + mm(G, D, *cfg.out_dims, 6)
-  return int(total)
+  total += cfg.layers * (attention(K, project_keys=False) + attention(G))
+  total += mm(G, D, *cfg.out_dims, 3) + mm(G, D, *cfg.out_dims, 6)
+  return total + scene / graphs_per_scene + time / graphs_per_timestep
