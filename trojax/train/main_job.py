@@ -5,7 +5,7 @@ End to end on a CPU in minutes, every stage real and small:
      on six primitives, tabletop filtering, cluttered scenes, difficulty);
   2. the VQ-VAE patch encoder on the dataset's clouds (OUT/vqvae);
   3. the tiny denoiser on the dataset's grasps, VQ-VAE frozen (OUT/diffusion);
-  4. grasps sampled (trojax.sample + IK) in held-out scenes of a held-out object (HELD_OUT, never
+  4. grasps sampled (trojax.sample + IK) in a held-out scene of a held-out object (HELD_OUT, never
      trained on), checked in MJX with the clutter protocol; success rate and diversity printed.
 A tiny run shows the pipeline working end to end and how fast each stage is on this machine; its
 success rate is whatever 300 steps on about ten grasps give (typically zero). What a
@@ -84,9 +84,11 @@ def run(out, *, progress: bool = True) -> dict:
   dm = train(dm_cfg, out / "diffusion", resume=(out / "diffusion" / "checkpoints").exists())
   times["diffusion_s"] = time.perf_counter() - t0
   t0 = time.perf_counter()
-  ev_cfg = dataclasses.replace(dm_cfg, eval=dataclasses.replace(base.eval, kind="mjx", scenes=2, grasps=8))
-  print(f"[4/4] sampling {ev_cfg.eval.grasps} grasps in each of {ev_cfg.eval.scenes} held-out scenes "
-        f"({', '.join(HELD_OUT)}), MJX clutter check")
+  # One scene of 16 grasps, not two of 8: on a CPU about 105 s of a scene's check is MJX's
+  # compile, one per scene (docs/BENCHMARKS.md, 2026-12-17), and the grasps cost ~4 s each.
+  ev_cfg = dataclasses.replace(dm_cfg, eval=dataclasses.replace(base.eval, kind="mjx", scenes=1, grasps=16))
+  print(f"[4/4] sampling {ev_cfg.eval.grasps} grasps in a held-out scene ({', '.join(HELD_OUT)}), "
+        "MJX clutter check")
   metrics = MJXEvaluator(ev_cfg)(dm.params, dm.step)
   times["eval_s"] = time.perf_counter() - t0
   result = {"annotations": summary["annotations"], "eval": metrics, "time_s": times,
