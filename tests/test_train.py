@@ -111,6 +111,18 @@ def test_data_dir_without_a_dataset_is_a_clear_error(tmp_path):
                    "--log.progress=false"]) == 2
 
 
+def test_a_dataset_with_no_annotations_says_so(tmp_path):
+  """What a GPU data run cut short leaves (2026-12-17): every unit done, none with a scene kept."""
+  from trojax.data import schema, shards
+
+  unit = {"name": "allegro/sphere:0.04", "done": True, "shard": None, "rows": 0, "digest": None, "info": {}}
+  (tmp_path / shards.MANIFEST).write_text(json.dumps(
+      {"format": shards.MANIFEST_FORMAT, "schema_version": schema.SCHEMA_VERSION, "units": [unit]}))
+  with pytest.raises(trojax.TrojaxError, match=r"^--data \S+: no annotations yet") as e:
+    data.open_source(small(data=dataclasses.replace(small().data, dir=str(tmp_path))), global_batch=4)
+  assert str(e.value).count("--data") == 1
+
+
 # Checkpoints (no training needed) -------------------------------------------------------------
 
 def params_checkpoint(directory, params, step=1):

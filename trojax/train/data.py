@@ -61,8 +61,8 @@ def open_source(cfg, *, global_batch: int, process_index: int = 0, process_count
       raise TrojaxError(f"--data {cfg.data.dir}: the dataset's clouds have {NUM_OBJECT_POINTS} "
                         f"object and {NUM_ENV_POINTS} env points; data.object_points / "
                         f"data.env_points ask for {cfg.data.object_points} / {cfg.data.env_points}")
+    train, _ = split(cfg)  # its errors name the folder
     try:
-      train, _ = split(cfg)
       return train.batches(global_batch=global_batch, process_index=process_index,
                            process_count=process_count, seed=cfg.data.seed)
     except TrojaxError as e:
@@ -77,7 +77,13 @@ def split(cfg):
   else the hash rule with data.held_out_fraction); training never sees a held-out object."""
   from trojax import data as dataset
 
-  ds = dataset.load(cfg.data.dir, partial=True)  # a generation still under way: its finished shards
+  try:
+    ds = dataset.load(cfg.data.dir, partial=True)  # a generation still under way: its finished shards
+  except TrojaxError as e:
+    raise TrojaxError(f"--data {cfg.data.dir}: {e}") from None
+  if len(ds) == 0:
+    raise TrojaxError(f"--data {cfg.data.dir}: no annotations yet (no scene of it has passed its "
+                      f"checks; its summary.json says where the grasps went)")
   train, held = ds.split(cfg.data.held_out or None, fraction=cfg.data.held_out_fraction)
   if len(train) == 0:
     raise TrojaxError(f"--data {cfg.data.dir}: every annotation is held out; lower "
