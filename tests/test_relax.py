@@ -109,3 +109,26 @@ def test_a_clean_grasp_is_unchanged(grasp):
   np.testing.assert_array_equal(T2[0], grasp["T"])
   np.testing.assert_array_equal(Q2[0], grasp["q"])
   assert shift[0] == 0.0
+
+
+def test_workers_give_the_same_grasps_as_one_process(grasp):
+  """Over two spawned processes (stage 1's --check-workers), in two scenes of different sizes so
+  that chunks split them: the same poses and joint values, bit for bit, in the jobs' order."""
+  hand, scene = grasp["hand"], grasp["scene"]
+  rng = np.random.default_rng(0)
+  jobs = []
+  for n in (5, 3):
+    Ts = np.stack([grasp["T"]] * n)
+    Ts[:, :3, 3] += rng.uniform(0.0, 0.004, (n, 1)) * grasp["approach"]  # sunk 0-4 mm
+    signs = closing_signs(hand)
+    close_limit = np.where(signs > 0, hand.upper, hand.lower)
+    Qs = grasp["q"] + rng.uniform(0.0, 0.3, (n, 1)) * (close_limit - grasp["q"]) * (signs != 0)
+    jobs.append((scene, Ts, Qs))
+  one = relax_scenes(hand, jobs)
+  two = relax_scenes(hand, jobs, workers=2)
+  assert sum(int((s > 0).sum()) for *_, s in one) >= 4  # most were moved: the comparison has content
+  for a, b in zip(one, two, strict=True):
+    for x, y in zip(a, b):
+      np.testing.assert_array_equal(x, y)
+  with pytest.raises(trojax.TrojaxError, match="workers"):
+    relax_scenes(hand, jobs, workers=0)

@@ -47,8 +47,8 @@ class FloatingConfig:
   # Keep only the grasps that `holds` (the force protocol and the clutter protocol's object
   # penetration limit): the env's own success rule lets weak grasps through.
   validate: bool = True
-  # Processes for that check (C MuJoCo, the stage's other cost beside PPO); any count gives the
-  # same grasps.
+  # Processes for that check and the relaxation before it (C MuJoCo, the stage's other cost
+  # beside PPO); any count gives the same grasps.
   check_workers: int = 1
   # Relax each saved grasp for the force protocol's start (trojax.sim.relax: fingers opened to at
   # most 3 mm into the object, the wrist backed off any overlap): grasps are saved under load and
@@ -141,7 +141,7 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
   saved = np.bincount(obj, minlength=O)
   rejected = np.zeros((O, 2), np.int64)
   if cfg.relax and len(q):
-    T, q = _relaxed(hand, object_ids, obj, T, q, progress)
+    T, q = _relaxed(hand, object_ids, obj, T, q, progress=progress, workers=cfg.check_workers)
   if cfg.validate and len(q):
     held, moved, deep = _verdicts(hand, object_ids, obj, T, q, progress=progress, workers=cfg.check_workers)
     keep = held & ~deep
@@ -159,14 +159,15 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
                         tuple(_steps_to_half(history, O)), len(history), rate, history, saved, rejected)
 
 
-def _relaxed(hand, object_ids, object_index, T_object_root, q, progress: bool) -> tuple:
-  """(T_object_root, q) relaxed for the force protocol's start, object by object (trojax.sim.relax)."""
+def _relaxed(hand, object_ids, object_index, T_object_root, q, *, progress: bool, workers: int) -> tuple:
+  """(T_object_root, q) relaxed for the force protocol's start, object by object (trojax.sim.relax),
+  over the check's processes (on Allegro and Shadow it costs about a quarter of the check)."""
   from trojax.sim.relax import MAX_DEPTH, relax_scenes
 
   rows, jobs = _jobs(object_ids, object_index, T_object_root, q)
   T, q, shift = T_object_root.copy(), q.copy(), np.zeros(len(q))
   opened = np.zeros(len(q), bool)
-  for r, (T_r, q_r, shift_r) in zip(rows, relax_scenes(hand, jobs)):
+  for r, (T_r, q_r, shift_r) in zip(rows, relax_scenes(hand, jobs, workers=workers, progress=progress)):
     opened[r] = np.any(q_r != q[r], axis=-1)
     T[r], q[r], shift[r] = T_r, q_r, shift_r
   if progress:

@@ -161,7 +161,7 @@ def reference_check_scenes(hand, jobs, *, protocol: str = "force", signs=None,
     batches.append(_reference_inputs(sim, sg, T, qs))
   bar = tqdm(total=sum(len(b[2]) for b in batches), desc=f"{protocol} check (C MuJoCo)",
              disable=not progress)
-  rows = _reference_rows(batches, workers, bar)
+  rows = per_grasp_rows(_reference_run, batches, workers, bar)
   bar.close()
   return [_report(r) for r in rows]
 
@@ -172,15 +172,17 @@ def _report(rows: list[dict]) -> GraspReport:
                      col("penetration_env", np.float64), col("contacts", np.int64), col("reason", np.int64))
 
 
-def _reference_rows(batches: list, workers: int, bar) -> list[list[dict]]:
-  """_reference_run for every grasp of every _reference_inputs batch -> rows per batch, in grasp
-  order; with workers > 1 in contiguous chunks over that many spawned processes."""
+def per_grasp_rows(run, batches: list, workers: int, bar) -> list[list]:
+  """run(shared0, shared1, *grasp g's slices) for every grasp g of every batch (shared0, shared1,
+  *per-grasp arrays) -> results per batch, in grasp order; with workers > 1 in contiguous chunks
+  over that many spawned processes (`run` a module-level function of numpy and mujoco only, so
+  that it pickles by name and a worker needs no jax). relax shares this pool with the check."""
   if workers == 1:
     out = []
     for args in batches:
       out.append([])
       for g in range(len(args[2])):
-        out[-1].append(_reference_run(*_grasp(args, g)))
+        out[-1].append(run(*_grasp(args, g)))
         bar.update(1)
     return out
   import concurrent.futures
@@ -192,7 +194,7 @@ def _reference_rows(batches: list, workers: int, bar) -> list[list[dict]]:
   ctx = multiprocessing.get_context("spawn")
   out = [[] for _ in batches]
   with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-    futures = [(i, pool.submit(_reference_chunk, _slice(args, lo, lo + size)))
+    futures = [(i, pool.submit(_chunk, run, _slice(args, lo, lo + size)))
                for i, args in enumerate(batches) for lo in range(0, len(args[2]), size)]
     for i, f in futures:  # in submission order, so rows stay in grasp order
       rows = f.result()
@@ -202,13 +204,13 @@ def _reference_rows(batches: list, workers: int, bar) -> list[list[dict]]:
 
 
 def _slice(args, lo: int, hi: int) -> tuple:
-  host, num_joints, *per_grasp = args
-  return (host, num_joints, *(a[lo:hi] for a in per_grasp))
+  host, shared, *per_grasp = args
+  return (host, shared, *(a[lo:hi] for a in per_grasp))
 
 
-def _reference_chunk(args) -> list[dict]:
-  """_reference_run for every grasp of a _reference_inputs batch (a worker's share)."""
-  return [_reference_run(*_grasp(args, g)) for g in range(len(args[2]))]
+def _chunk(run, args) -> list:
+  """run for every grasp of a batch (a worker's share)."""
+  return [run(*_grasp(args, g)) for g in range(len(args[2]))]
 
 
 def _inputs(hand, scene, T_world_root, q, protocol, signs):
@@ -495,9 +497,9 @@ def _reference_inputs(sim: Sim, signs, T, q):
 
 
 def _grasp(args, g: int) -> tuple:
-  """Grasp g's _reference_run arguments from _reference_inputs' batch."""
-  host, num_joints, *per_grasp = args
-  return (host, num_joints, *(a[g] for a in per_grasp))
+  """Grasp g's arguments from a batch (shared0, shared1, *per-grasp arrays)."""
+  host, shared, *per_grasp = args
+  return (host, shared, *(a[g] for a in per_grasp))
 
 
 def _reference_run(sim: Sim, num_joints: int, T, v_grasp, v_start, target) -> dict:

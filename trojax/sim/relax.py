@@ -9,7 +9,8 @@ episodes (procedural:1, 2026-12-16), 152 of 237 started with the palm in contact
 that failed had no contact left after closing, and the relaxation below raised the grasps kept
 (held, at most 5 mm into the object) from 32 to 110.
 
-`relax_scenes`, per grasp, on C MuJoCo collision only (no stepping: well under a millisecond):
+`relax_scenes`, per grasp, on C MuJoCo collision only (no stepping: 7-48 ms a grasp on 2 cores
+against 91-203 ms for the force check, experiments/bench_relax.py), over the check's worker pool:
 1. Open: q moved the smallest of OPENINGS (fractions of the way toward the opening limits, as
    the protocol's start moves it) at which no finger is more than MAX_DEPTH into the object.
 2. Back off: at that q's protocol start, the wrist moved along the deepest hand-object contact's
@@ -21,11 +22,13 @@ trojax.hand.model.joint_values, as in the check's own C MuJoCo run.
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import jax
 import mujoco
 import numpy as np
 
+from trojax.errors import TrojaxError
 from trojax.hand.model import joint_values
 from trojax.sim import check
 from trojax.sim.build import SimOptions, build_sim
@@ -38,10 +41,15 @@ ITERATIONS = 4
 
 
 def relax_scenes(hand, jobs, *, signs=None, options: SimOptions | None = None,
-                 description=None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+                 description=None, workers: int = 1,
+                 progress: bool = False) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
   """jobs [(scene, T_world_root (G,4,4), q (G,J))] -> per job (T_world_root (G,4,4), q (G,J),
   shift (G,) m: how far each wrist moved). The scene's object alone counts (the force
-  protocol's scene)."""
+  protocol's scene). workers: processes, as the check's (the same results with any count)."""
+  from tqdm import tqdm
+
+  if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+    raise TrojaxError(f"workers: expected a positive int, got {workers!r}")
   h, prepared = check._hand(hand), []
   for scene, T_world_root, q in jobs:
     _, T, qs, sg = check._inputs(h, scene, T_world_root, q, "force", signs)
@@ -52,13 +60,18 @@ def relax_scenes(hand, jobs, *, signs=None, options: SimOptions | None = None,
     return []
   # Link values of every job at once: one vmapped call, not one per job (each its own trace).
   values = _values(h, np.concatenate([v.reshape(-1, v.shape[-1]) for *_, v in prepared]))
-  out, lo = [], 0
-  for sim, T, cand, both in prepared:
+  batches, lo = [], 0
+  for sim, T, _, both in prepared:
     n = both[..., 0].size
     grasp, start = values[lo:lo + n].reshape(both.shape[:-1] + values.shape[-1:])
     lo += n
-    geoms = set(map(int, sim.hand_geoms)), set(map(int, sim.object_geoms))
-    picks = [_relax(sim, geoms, T[g], grasp[g], start[g]) for g in range(len(T))]
+    host = dataclasses.replace(sim, hand=None, scene=None)  # picklable, no jax
+    batches.append((host, (set(map(int, sim.hand_geoms)), set(map(int, sim.object_geoms))), T, grasp, start))
+  bar = tqdm(total=sum(len(b[2]) for b in batches), desc="relax (C MuJoCo)", disable=not progress)
+  picks_per_job = check.per_grasp_rows(_relax, batches, workers, bar)
+  bar.close()
+  out = []
+  for (_, T, cand, _), picks in zip(prepared, picks_per_job):
     k = np.array([p[0] for p in picks], np.int64)
     moved = np.array([p[1] for p in picks]).reshape(-1, 3)
     T = T.copy()
