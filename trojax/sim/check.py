@@ -175,8 +175,8 @@ def _report(rows: list[dict]) -> GraspReport:
 def per_grasp_rows(run, batches: list, workers: int, bar) -> list[list]:
   """run(shared0, shared1, *grasp g's slices) for every grasp g of every batch (shared0, shared1,
   *per-grasp arrays) -> results per batch, in grasp order; with workers > 1 in contiguous chunks
-  over that many spawned processes (`run` a module-level function of numpy and mujoco only, so
-  that it pickles by name and a worker needs no jax). relax shares this pool with the check."""
+  over that many spawned processes (`run` a module-level function, so that it pickles by name).
+  The C MuJoCo check and trojax.sim.relax both run through it."""
   if workers == 1:
     out = []
     for args in batches:

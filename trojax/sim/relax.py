@@ -66,7 +66,8 @@ def relax_scenes(hand, jobs, *, signs=None, options: SimOptions | None = None,
     grasp, start = values[lo:lo + n].reshape(both.shape[:-1] + values.shape[-1:])
     lo += n
     host = dataclasses.replace(sim, hand=None, scene=None)  # picklable, no jax
-    batches.append((host, (set(map(int, sim.hand_geoms)), set(map(int, sim.object_geoms))), T, grasp, start))
+    geoms = set(map(int, sim.hand_geoms)), set(map(int, sim.object_geoms))
+    batches.append((host, geoms, T, grasp, start))
   bar = tqdm(total=sum(len(b[2]) for b in batches), desc="relax (C MuJoCo)", disable=not progress)
   picks_per_job = check.per_grasp_rows(_relax, batches, workers, bar)
   bar.close()
