@@ -9,7 +9,7 @@ DATA_S=${DATA_S:-540}
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 . experiments/device/env.sh
 nvidia-smi -L; python3 -c "import jax,mujoco;print(jax.__version__,mujoco.__version__,jax.devices())"; date
-TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -s INT $DATA_S python3 experiments/bench_data.py --preset gpu --out runs/gpu --objects 'gpu[:50]' --workers 4 --check-workers 3 --budget $((DATA_S - 120)) --iterations 12 > $OUT/data.log 2>&1
+TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -k 30 -s INT $DATA_S python3 experiments/bench_data.py --preset gpu --out runs/gpu --objects 'gpu[:50]' --workers 4 --check-workers 3 --budget $((DATA_S - 120)) --iterations 12 > $OUT/data.log 2>&1
 echo "bench_data rc $?"; date
 tar czf $OUT/gpu_data.tgz runs/gpu; ls -la $OUT
 cat $OUT/bench_data.md

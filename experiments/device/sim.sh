@@ -9,10 +9,10 @@
 # MuJoCo over every CPU core of the machine; 4/4 last.
 . experiments/device/env.sh
 nvidia-smi -L; date
-timeout -s INT 200 python3 experiments/bench_sim.py --hands shadow --batches 4096 16384 --repeats 1 --cone pyramidal --out $OUT/bench_sim_batch.md > $OUT/sim_batch.log 2>&1
+timeout -k 30 -s INT 200 python3 experiments/bench_sim.py --hands shadow --batches 4096 16384 --repeats 1 --cone pyramidal --out $OUT/bench_sim_batch.md > $OUT/sim_batch.log 2>&1
 echo "bench_sim batches rc $?"; date; cat $OUT/bench_sim_batch.md; tail -3 $OUT/sim_batch.log
-timeout -s INT 110 python3 experiments/bench_sim.py --hands shadow --batches 4096 --repeats 1 --cone elliptic --c-workers $(nproc) --out $OUT/bench_sim_elliptic.md > $OUT/sim_elliptic.log 2>&1
+timeout -k 30 -s INT 110 python3 experiments/bench_sim.py --hands shadow --batches 4096 --repeats 1 --cone elliptic --c-workers $(nproc) --out $OUT/bench_sim_elliptic.md > $OUT/sim_elliptic.log 2>&1
 echo "bench_sim elliptic rc $?"; date; cat $OUT/bench_sim_elliptic.md; tail -3 $OUT/sim_elliptic.log
-timeout -s INT 100 python3 experiments/bench_sim.py --hands shadow --batches 4096 --repeats 1 --cone pyramidal --iterations 4 --ls-iterations 4 --out $OUT/bench_sim_iter.md > $OUT/sim_iter.log 2>&1
+timeout -k 30 -s INT 100 python3 experiments/bench_sim.py --hands shadow --batches 4096 --repeats 1 --cone pyramidal --iterations 4 --ls-iterations 4 --out $OUT/bench_sim_iter.md > $OUT/sim_iter.log 2>&1
 echo "bench_sim 4/4 iterations rc $?"; date; cat $OUT/bench_sim_iter.md; tail -3 $OUT/sim_iter.log
 nvidia-smi --query-gpu=memory.used,memory.total --format=csv
