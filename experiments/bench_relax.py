@@ -3,13 +3,14 @@
   python experiments/bench_relax.py [--hands procedural:1 allegro shadow] [--grasps 32]
                                     [--sink 0.001] [--object pybullet_random/000]
 
-Stage 1 relaxes every saved grasp (trojax.sim.relax) in its own process before the force check's
-pool sees it (trojax.data.floating), so its cost adds to the stage serially. Grasps: palms facing
+Stage 1 relaxes every saved grasp (trojax.sim.relax) over the force check's processes before
+checking it (trojax.data.floating), so its cost adds to the check's. Grasps: palms facing
 the object from above with the palm's geometry `--sink` m *into* the object's hull and the fingers
 closed until contact (trojax.sim.grasps.approach_grasps with a negative stand-off), the pressed
 state the lifted episodes leave (docs/BENCHMARKS.md: palm ~1 mm in). Per hand: relax's seconds
-per grasp (a second call: the first holds a compile), how many it opened or backed off, the median wrist shift, and the force check's
-seconds per grasp (one process, float64) with its success before and after relaxing.
+per grasp (a second call: the first holds a compile), how many it opened or backed off, the
+median wrist shift, and the force check's seconds per grasp (one process, float64) with its
+success before and after relaxing.
 Appends to docs/BENCHMARKS.md (or TROJAX_BENCH_OUT).
 """
 

@@ -37,7 +37,7 @@ from trojax import model  # noqa: E402
 from trojax.model import denoiser, graph  # noqa: E402
 from trojax.sample import denoise  # noqa: E402
 
-PEAK = 790e12
+PEAK = benchlib.PEAK
 
 
 @dataclasses.dataclass(frozen=True)

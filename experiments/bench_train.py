@@ -32,7 +32,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
 
-PEAK = 790e12
+PEAK = benchlib.PEAK
 
 
 def _records(out: Path, kind: str) -> list[dict]:
@@ -46,7 +46,6 @@ def _size(path: Path) -> int:
 
 
 def main(argv=None) -> int:
-  from trojax.model import denoiser
   from trojax.model.presets import presets as model_presets
   from trojax.train import checkpoint, config as config_lib
   from trojax.train.loop import train
@@ -86,9 +85,7 @@ def main(argv=None) -> int:
   recs = _records(out / "diffusion", "train")
   sps = float(np.median([r["samples_per_s"] for r in recs[1:]])) if len(recs) > 1 else float("nan")
   mcfg = model_presets()[a.preset]
-  # A sample is one graph noised at N_t timesteps: N_t forwards sharing the scene and hand.
-  n_t = mcfg.diffusion.num_t
-  fl = 3 * n_t * denoiser.flops(mcfg.denoiser, graphs_per_scene=n_t)
+  n_t, fl = mcfg.diffusion.num_t, benchlib.train_flops_per_sample(mcfg)
   achieved = sps * fl
   losses = [r.get("loss") for r in recs]
   rows = [["devices", jax.device_count()], ["global batch", cfg.batch_per_device * jax.device_count()],

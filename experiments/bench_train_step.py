@@ -26,17 +26,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
 
-PEAK = 790e12
+PEAK = benchlib.PEAK
 POOL = 48  # distinct synthetic examples; larger batches repeat them (the step's cost does not care)
-
-
-def flops_per_sample(preset: str) -> float:
-  from trojax import model
-  from trojax.model import denoiser
-
-  cfg = model.preset(preset)
-  n_t = cfg.diffusion.num_t
-  return 3 * n_t * denoiser.flops(cfg.denoiser, graphs_per_scene=n_t)
 
 
 def step_seconds(preset: str, examples: dict, batch: int, steps: int) -> tuple[float, float, float]:
@@ -82,7 +73,7 @@ def main(argv=None) -> None:
     data = dataclasses.replace(config_lib.preset(name).data, hands=8, objects=16)
     source = SyntheticSource(data, global_batch=POOL)
     examples = source.next_batch()
-    fl = flops_per_sample(name)
+    fl = benchlib.train_flops_per_sample(config_lib.preset(name).model_config())
     for b in args.batches:
       sec, first, loss = step_seconds(name, examples, b, args.steps)
       achieved = fl * b / sec

@@ -13,6 +13,16 @@ import jax
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+PEAK = 790e12  # bf16 FLOP/s measured on the H100/H200 here: utilisation's denominator
+
+
+def train_flops_per_sample(model_cfg) -> float:
+  """Model FLOPs of one training sample: one graph at N_t noise levels, N_t forwards that share
+  its scene (`denoiser.flops`), forward + backward ~ 3 forwards."""
+  from trojax.model import denoiser
+
+  n_t = model_cfg.diffusion.num_t
+  return 3 * n_t * denoiser.flops(model_cfg.denoiser, graphs_per_scene=n_t)
 
 
 def median_seconds(fn, *, repeats: int = 7, min_time: float = 0.2) -> float:

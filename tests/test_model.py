@@ -337,11 +337,8 @@ def test_flop_count_matches_xla(mode, tiny, scene_nodes, hand):
   links = graph.link_inputs(hand.features)
   cfg = dataclasses.replace(tiny.config.denoiser, edge_attention=mode, scan_layers=False)
   x = jnp.zeros((25, 9), jnp.float32)
-  compiled = jax.jit(lambda p, x: denoiser.apply(p, cfg, x, 5, links, scene, frame.scale)).lower(
-      tiny.denoiser, x).compile()
-  cost = compiled.cost_analysis()
-  cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-  assert abs(cost["flops"] / denoiser.flops(cfg) - 1) < 0.1
+  flops = _xla_flops(lambda p, x: denoiser.apply(p, cfg, x, 5, links, scene, frame.scale), tiny.denoiser, x)
+  assert abs(flops / denoiser.flops(cfg) - 1) < 0.1
 
 
 def _xla_flops(fn, *args):

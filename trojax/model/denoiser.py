@@ -218,8 +218,9 @@ def flops(cfg: DenoiserConfig, *, links: int = 25, scene_nodes: int = 50,
   projections, the link geometry MLP) and the timestep's (time MLP, adaLN modulations) do not
   depend on the noisy poses: a vmap over graphs that share them does that work once (vmap
   batches only what depends on the batched input). A DDIM step shares both among a scene's
-  grasps; training shares the scene among its N_t noised copies. This is the model-FLOPs count for utilisation: on the GPU, XLA's cost analysis counts
-  a cuBLAS matmul as a few FLOPs (jax-ml/jax#22249); on the CPU it agrees with this count (tests).
+  grasps; training shares the scene among its N_t noised copies. This is the model-FLOPs count
+  for utilisation: on the GPU, XLA's cost analysis counts a cuBLAS matmul as a few FLOPs
+  (jax-ml/jax#22249); on the CPU it agrees with this count (tests).
   """
   D, E, H, F, G, K = cfg.dim, cfg.edge_dim, cfg.heads, cfg.hidden, links, scene_nodes
   mm = lambda m, *dims: 2 * m * sum(a * b for a, b in zip(dims[:-1], dims[1:]))

@@ -152,8 +152,7 @@ def reference_check_scenes(hand, jobs, *, protocol: str = "force", signs=None,
   object) pays the processes' start once; the results are the same as with one."""
   from tqdm import tqdm
 
-  if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-    raise TrojaxError(f"workers: expected a positive int, got {workers!r}")
+  _check_workers(workers)
   batches = []
   for scene, T_world_root, q in jobs:
     h, T, qs, sg = _inputs(hand, scene, T_world_root, q, protocol, signs)
@@ -170,6 +169,11 @@ def _report(rows: list[dict]) -> GraspReport:
   col = lambda k, dt: np.array([r[k] for r in rows], dt)
   return GraspReport(col("success", bool), col("displacement", np.float64), col("penetration_object", np.float64),
                      col("penetration_env", np.float64), col("contacts", np.int64), col("reason", np.int64))
+
+
+def _check_workers(workers) -> None:
+  if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+    raise TrojaxError(f"workers: expected a positive int, got {workers!r}")
 
 
 def per_grasp_rows(run, batches: list, workers: int, bar) -> list[list]:

@@ -28,7 +28,6 @@ import jax
 import mujoco
 import numpy as np
 
-from trojax.errors import TrojaxError
 from trojax.hand.model import joint_values
 from trojax.sim import check
 from trojax.sim.build import SimOptions, build_sim
@@ -48,8 +47,7 @@ def relax_scenes(hand, jobs, *, signs=None, options: SimOptions | None = None,
   protocol's scene). workers: processes, as the check's (the same results with any count)."""
   from tqdm import tqdm
 
-  if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-    raise TrojaxError(f"workers: expected a positive int, got {workers!r}")
+  check._check_workers(workers)
   h, prepared = check._hand(hand), []
   for scene, T_world_root, q in jobs:
     _, T, qs, sg = check._inputs(h, scene, T_world_root, q, "force", signs)
