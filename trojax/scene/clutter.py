@@ -48,7 +48,11 @@ Per row:
 4. Settle with the target static (its settle box, trojax.sim.settle's "box" geometry: every
    obstacle collides as its oriented bounding box, see there for why and what it costs), at most
    `settle.max_time` = 2 s (the batch runs until its slowest body rests: one box still sliding
-   keeps every row stepping, so the budget is shorter than settle's default 3 s), then discard the obstacles that are not at rest, whose footprint touches the forbidden region, or
+   keeps every row stepping, so the budget is shorter than settle's default 3 s) and with the
+   deepest `settle.contacts_per_body` = 8 x K contacts of each step (MJX emits 4 per box pair,
+   touching or not: ~2,900 rows for 15 obstacles; 8 per body, enough for a box on the floor
+   leaning on another, ran a later call 2.4x faster on the CPU with the same obstacles kept,
+   experiments/bench_settle.py), then discard the obstacles that are not at rest, whose footprint touches the forbidden region, or
    that are outside the environment. Footprint test: the 2-D convex hull of the projected
    corners of the obstacle's settle box (which encloses the object) is separated from the
    region's polygon (separating-axis test on both polygons' edge normals: exact for convex
@@ -95,7 +99,7 @@ class ClutterOptions:
   drop_gap: float = 0.01  # m
   spread: tuple[float, float] = (0.08, 0.30)  # m, range of the per-row release spread
   passes: int = 2
-  settle: SettleOptions = SettleOptions(geometry="box", max_time=2.0)
+  settle: SettleOptions = SettleOptions(geometry="box", max_time=2.0, contacts_per_body=8)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -35,6 +35,11 @@ Decisions (numbers in `SettleOptions`):
   touches the support at the object's extreme point along that face (no gap to the support),
   while on another object's box it can hover by the slack between that object and its box.
   "fit" uses trojax.sim.build.fit_primitive per mesh shape (tighter, but per-object structure).
+* Contacts kept (`contacts_per_body`, MJX only): MJX's collision emits a fixed number of
+  contacts per geom pair (4 for box-box) whether or not the pair touches, and all of them become
+  constraint rows. With N > 0 the step keeps the deepest N x K (max_contact_points), so rows scale
+  with the bodies, not their pairs. C MuJoCo (reference_settle) ignores it: it emits only touching
+  contacts. Default 0 (all); stage 3 sets 8.
 * Parking: `park_pose(k)` puts body k far away (x = 50 + k m), resting on the infinite floor
   plane; callers park absent or discarded bodies so that one compiled model serves any subset.
 """
@@ -76,6 +81,9 @@ class SettleOptions:
   solref: tuple[float, float] = (0.01, 1.0)
   solimp: tuple[float, ...] = (0.95, 0.99, 0.001, 0.5, 2.0)
   geometry: str = "exact"
+  # MJX only: keep the deepest `contacts_per_body` x K contacts of each step (MJX's
+  # `max_contact_points`; 0 keeps all). See the module docstring.
+  contacts_per_body: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -245,11 +253,19 @@ def mjcf(bodies, statics, env: EnvSpec, opt: SettleOptions) -> tuple[str, np.nda
       f'solver="Newton" iterations="{opt.iterations}" ls_iterations="{opt.ls_iterations}"/>\n'
       f'  <default><geom contype="1" conaffinity="1" condim="3" friction="{_f(mu, 0.005, 1e-4)}" '
       f'solref="{_f(*opt.solref)}" solimp="{_f(*opt.solimp)}"/></default>\n'
-      "  <asset>\n" + "".join(f"    {a}\n" for a in x.assets) + "  </asset>\n"
+      + _custom(opt, len(bodies))
+      + "  <asset>\n" + "".join(f"    {a}\n" for a in x.assets) + "  </asset>\n"
       "  <worldbody>\n" + "".join(f"{w}\n" for w in world) + "  </worldbody>\n</mujoco>\n")
   eye = np.zeros((0, 4, 4))
   return (xml, np.stack(T_body) if T_body else eye, np.stack(T_static) if T_static else eye,
           np.asarray(extents, np.float64).reshape(-1, 3))
+
+
+def _custom(opt: SettleOptions, bodies: int) -> str:
+  """MJX's contact limit as an MJCF numeric (absent: no limit; C MuJoCo ignores it)."""
+  if opt.contacts_per_body <= 0:
+    return ""
+  return f'  <custom><numeric name="max_contact_points" data="{int(opt.contacts_per_body) * bodies}"/></custom>\n'
 
 
 def _box_extent(shapes) -> np.ndarray:
