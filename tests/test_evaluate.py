@@ -52,7 +52,12 @@ def test_mjx_evaluator_reports_the_datas_own_success_rate(tmp_path):
       eval=dataclasses.replace(base.eval, every=1, kind="mjx", scenes=1, grasps=4, ik_seeds=2))
   evaluator = make(cfg)
   params = trojax.model.init(cfg.model_config(), key=jax.random.key(0))
+  evaluator.start_warm(params)  # as the training loop does: compiles in a thread, joined below
   out = evaluator(params, 1)
+  assert evaluator.warm_error is None
+  from trojax.sim.check import _RUNNERS
+  [(scene, hand, _)] = evaluator.items
+  assert any(r[2] is scene and 4 in r[3].compiled for r in _RUNNERS.values())
   assert out["data_success_rate"] == 0.25
   assert out["grasps"] == 4 and 0.0 <= out["success_rate"] <= 1.0
   fails = sum(v for k, v in out.items() if k.startswith("fail_"))

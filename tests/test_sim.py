@@ -89,6 +89,20 @@ def test_batch_equals_one_by_one_and_repeats(setup, force):
     np.testing.assert_array_equal(np.asarray(getattr(again, f)), np.asarray(getattr(force, f)))
 
 
+def test_a_program_compiled_ahead_gives_the_same_reports(setup, force):
+  from trojax.sim import compile_check
+  from trojax.sim.check import _RUNNERS
+
+  compile_check(setup["hand"], setup["single"], B, protocol="force")
+  runner = next(r[3] for r in reversed(_RUNNERS.values()) if r[2] is setup["single"])
+  assert B in runner.compiled  # what check_grasps now runs for batches of B
+  ahead = check_grasps(setup["hand"], setup["single"], setup["T"], setup["q"], protocol="force", batch_size=B)
+  for name in ("success", "displacement", "penetration_object", "contacts", "reason"):
+    np.testing.assert_array_equal(np.asarray(getattr(ahead, name)), np.asarray(getattr(force, name)))
+  with pytest.raises(trojax.TrojaxError, match="from points only"):
+    compile_check(setup["hand"], Scene.from_points(np.zeros((512, 3)), np.zeros((0, 3))), B)
+
+
 def test_c_mujoco_reference_agrees(setup, force, clutter):
   hand, desc, signs = setup["hand"], setup["desc"], closing_signs(setup["hand"])
   for protocol, scene, report in (("force", setup["single"], force), ("clutter", setup["table"], clutter)):

@@ -115,9 +115,7 @@ def check_grasps(hand, scene: Scene, T_world_root, q, *, protocol: str = "force"
   hand, T, qs, signs = _inputs(hand, scene, T_world_root, q, protocol, signs)
   runner = _runner(hand, description, scene, protocol, options or SimOptions(), signs)
   G = T.shape[0]
-  chunk = int(batch_size) if batch_size else min(4096, 1 << (G - 1).bit_length())
-  if chunk < 1:
-    raise TrojaxError(f"batch_size: must be positive, got {batch_size}")
+  chunk = _batch(batch_size, G)
   pos, quat = T[:, :3, 3], _mat_to_quat(T[:, :3, :3])
   outs = []
   for s in range(0, G, chunk):
@@ -125,6 +123,22 @@ def check_grasps(hand, scene: Scene, T_world_root, q, *, protocol: str = "force"
     outs.append(runner(pos[idx], quat[idx], qs[idx]))
   report = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x)[:G], *outs)
   return report
+
+
+def compile_check(hand, scene: Scene, batch_size: int, *, protocol: str = "force", signs=None,
+                  options: SimOptions | None = None, description=None) -> None:
+  """Compile, without running, the program `check_grasps` would run for these arguments and
+  `batch_size` grasps per call, so that a later call starts at once: MJX's compile takes
+  minutes on a CPU, and the training loop's evaluator does it here in a thread while it trains."""
+  hand, signs = _setup(hand, scene, protocol, signs)
+  _runner(hand, description, scene, protocol, options or SimOptions(), signs).compile(_batch(batch_size, 1))
+
+
+def _batch(batch_size, G: int) -> int:
+  chunk = int(batch_size) if batch_size else min(4096, 1 << (G - 1).bit_length())
+  if chunk < 1:
+    raise TrojaxError(f"batch_size: must be positive, got {batch_size}")
+  return chunk
 
 
 def reference_check_grasps(hand, scene: Scene, T_world_root, q, *, protocol: str = "force",
@@ -219,6 +233,13 @@ def _chunk(run, args) -> list:
 
 def _inputs(hand, scene, T_world_root, q, protocol, signs):
   """The argument checks both entry points share -> (HandModel, T (G,4,4), q (G,J), signs (J,))."""
+  hand, signs = _setup(hand, scene, protocol, signs)
+  T, qs = _check_grasps_input(hand, T_world_root, q)
+  return hand, T, qs, signs
+
+
+def _setup(hand, scene, protocol, signs):
+  """The checks of everything but the grasps -> (HandModel, signs (J,))."""
   hand = _hand(hand)
   if protocol not in PROTOCOLS:
     raise TrojaxError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
@@ -228,9 +249,7 @@ def _inputs(hand, scene, T_world_root, q, protocol, signs):
   if protocol == "clutter" and scene.env.kind == "none" and not scene.obstacles:
     raise TrojaxError("scene: protocol='clutter' needs an environment (Scene.tabletop or "
                       "Scene.make(env=...)); use protocol='force' for a lone object")
-  T, qs = _check_grasps_input(hand, T_world_root, q)
-  signs = _default_signs(hand) if signs is None else _check_signs(hand, signs)
-  return hand, T, qs, signs
+  return hand, (_default_signs(hand) if signs is None else _check_signs(hand, signs))
 
 
 def _hand(hand) -> HandModel:
@@ -326,7 +345,7 @@ def _runner(hand, description, scene, protocol, opt, signs):
   return _RUNNERS[key][3]
 
 
-def make_runner(sim: Sim, signs):
+def make_runner(sim: Sim, signs) -> "_Runner":
   """(pos (B,3), quat (B,4), q (B,J)) -> GraspReport (B,), jitted and run in float32."""
   from mujoco import mjx
 
@@ -334,14 +353,28 @@ def make_runner(sim: Sim, signs):
     mx = mjx.put_model(sim.model)
     d0 = mjx.make_data(mx)
   one = _one_grasp(sim, np.asarray(signs))
-  batched = jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0)))
+  return _Runner(jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0))), mx, d0, len(sim.hand.lower))
 
-  def run(pos, quat, q):
+
+class _Runner:
+  """The batched check of one model, and its programs compiled ahead of time, per batch size."""
+
+  def __init__(self, batched, mx, d0, num_joints: int):
+    self.batched, self.mx, self.d0, self.num_joints = batched, mx, d0, num_joints
+    self.compiled: dict[int, object] = {}
+
+  def compile(self, batch: int) -> None:
+    if batch not in self.compiled:
+      f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)
+      with float32():
+        self.compiled[batch] = self.batched.lower(self.mx, self.d0, f32(batch, 3), f32(batch, 4),
+                                                  f32(batch, self.num_joints)).compile()
+
+  def __call__(self, pos, quat, q):
+    run = self.compiled.get(len(pos), self.batched)
     with float32():
-      return batched(mx, d0, jnp.asarray(pos, jnp.float32), jnp.asarray(quat, jnp.float32),
-                     jnp.asarray(q, jnp.float32))
-
-  return run
+      return run(self.mx, self.d0, jnp.asarray(pos, jnp.float32), jnp.asarray(quat, jnp.float32),
+                 jnp.asarray(q, jnp.float32))
 
 
 def _contact(d):

@@ -13,6 +13,7 @@ object, and the spread of the wrist positions (a crude diversity).
 from __future__ import annotations
 
 import dataclasses
+import threading
 from typing import Callable, Protocol
 
 import jax
@@ -111,7 +112,9 @@ class MJXEvaluator:
   scene has two), the failure reasons, and `data_success_rate`: the same protocol and options on
   the first scenes x grasps held-out annotations, each in its own scene (computed once;
   eval.data_reference), the rate a model that reproduced its data would reach. Each sampled scene
-  compiles its own simulation once; later evaluations reuse it. The reference runs in C MuJoCo
+  compiles its own simulation once; later evaluations reuse it, and `start_warm(params)` compiles
+  them (and the sampler) in a thread while training runs, which the first evaluation waits for
+  (the training loop starts it; on a CPU one scene's MJX compile takes ~105 s). The reference runs in C MuJoCo
   (trojax.sim.check.reference_check_grasps), which needs no compile: every annotation is a scene
   of its own (its target's resting pose), and an MJX program per annotation would cost minutes.
   """
@@ -134,6 +137,31 @@ class MJXEvaluator:
     self.references = [held[i] for i in range(min(len(held), cfg.eval.scenes * cfg.eval.grasps))]
     self.data_reference, self.data_success_rate = cfg.eval.data_reference, None
     self.key = jax.random.key(cfg.seed + 2)
+    self._warming: threading.Thread | None = None
+    self.warm_error: Exception | None = None
+
+  def start_warm(self, params: Params) -> None:
+    """Compile, in a daemon thread, what the first evaluation runs: the sampler for params of
+    this shape (one sample of each scene, values unused) and each scene's MJX check for
+    `eval.grasps` grasps (trojax.sim.compile_check, nothing simulated)."""
+    if self._warming is None:
+      self._warming = threading.Thread(target=self._warm, args=(params,), name="trojax-eval-warm", daemon=True)
+      self._warming.start()
+
+  def _warm(self, params: Params) -> None:
+    import trojax
+    from trojax.sim.check import compile_check
+
+    try:
+      for scene, hand, _ in self.items:
+        trojax.sample(params, scene, hand, num_grasps=self.grasps, num_seeds=self.ik_seeds, key=self.key)
+        compile_check(hand, scene, self.grasps, protocol="clutter", options=_eval_sim())
+    except Exception as e:  # the evaluation itself compiles again and raises what is wrong
+      self.warm_error = e
+
+  def _join(self) -> None:
+    if self._warming is not None:
+      self._warming.join()
 
   def _check(self, scene, hand, T, q):
     from trojax.sim.check import check_grasps
@@ -155,6 +183,7 @@ class MJXEvaluator:
     from trojax.sim.check import REASONS
     from trojax.sim.metrics import diversity_std
 
+    self._join()
     params = _local(params)
     succ, T_all, q_all, reasons = [], [], [], np.zeros(len(REASONS), int)
     for i, (scene, hand, _) in enumerate(self.items):

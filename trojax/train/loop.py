@@ -229,6 +229,8 @@ def train(cfg, out, *, resume=False, source=None, evaluator=None, devices=None) 
   run = _Run(cfg, out, mesh, start, evaluate.make(cfg) if evaluator is None else evaluator)
   state = shard.put_replicated(mesh, host_state)
   _note_start(run, cfg, state, start, meta)
+  if run.lead and hasattr(run.evaluator, "start_warm"):  # its compiles overlap the first steps
+    run.evaluator.start_warm(evaluate._local(state.params))
   try:
     state = _steps(run, feed, state, start)
   finally:

@@ -58,6 +58,9 @@ def run(out, *, progress: bool = True) -> dict:
   from trojax.data.generate import PRESETS, _print_summary, generate
 
   _compilation_cache()
+  import jax
+
+  from trojax.model import init
   from trojax.train import config as config_lib
   from trojax.train.evaluate import MJXEvaluator
   from trojax.train.loop import train
@@ -72,6 +75,14 @@ def run(out, *, progress: bool = True) -> dict:
   base = config_lib.preset("tiny")
   data = dataclasses.replace(base.data, dir=str(out / "data"), held_out=HELD_OUT)
   no_eval = dataclasses.replace(base.eval, every=0)
+  # One scene of 16 grasps, not two of 8: on a CPU about 105 s of a scene's check is MJX's
+  # compile, one per scene (docs/BENCHMARKS.md, 2026-12-17), and the grasps cost ~4 s each. The
+  # evaluator compiles it (and the sampler, for untrained params of the same shapes) in a thread
+  # while the two models train, so the compile overlaps training instead of following it.
+  ev_cfg = dataclasses.replace(base, stage="diffusion", data=data,
+                               eval=dataclasses.replace(base.eval, kind="mjx", scenes=1, grasps=16))
+  evaluator = MJXEvaluator(ev_cfg)
+  evaluator.start_warm(init(ev_cfg.model_config(), key=jax.random.key(0)))
   t0 = time.perf_counter()
   print(f"[2/4] VQ-VAE patch encoder, {VQ_STEPS} steps -> {out / 'vqvae'}")
   vq_cfg = dataclasses.replace(base, stage="vqvae", steps=VQ_STEPS, data=data, eval=no_eval)
@@ -84,12 +95,9 @@ def run(out, *, progress: bool = True) -> dict:
   dm = train(dm_cfg, out / "diffusion", resume=(out / "diffusion" / "checkpoints").exists())
   times["diffusion_s"] = time.perf_counter() - t0
   t0 = time.perf_counter()
-  # One scene of 16 grasps, not two of 8: on a CPU about 105 s of a scene's check is MJX's
-  # compile, one per scene (docs/BENCHMARKS.md, 2026-12-17), and the grasps cost ~4 s each.
-  ev_cfg = dataclasses.replace(dm_cfg, eval=dataclasses.replace(base.eval, kind="mjx", scenes=1, grasps=16))
   print(f"[4/4] sampling {ev_cfg.eval.grasps} grasps in a held-out scene ({', '.join(HELD_OUT)}), "
         "MJX clutter check")
-  metrics = MJXEvaluator(ev_cfg)(dm.params, dm.step)
+  metrics = evaluator(dm.params, dm.step)
   times["eval_s"] = time.perf_counter() - t0
   result = {"annotations": summary["annotations"], "eval": metrics, "time_s": times,
             "checkpoint": str(dm.checkpoint)}
