@@ -144,3 +144,31 @@ def test_object_sets_name_each_object_once():
   assert gpu[10] == "sphere:0.041" and gpu[42] == "box:0.0597,0.0521,0.0389"
   with pytest.raises(trojax.TrojaxError, match=r"repeated \(sphere:0.03\)"):
     object_set("sphere:0.03;box:0.05,0.05,0.05;sphere:0.03")
+
+
+def test_settle_programs_compiled_during_stage_1_serve_other_objects_and_scenes():
+  """_warm_settles compiles one tabletop drop per primitive kind and one clutter settle per
+  environment kind; units then run them: the drop for that object, the clutter settle for other
+  obstacle sets, targets and environment dims (box geometry: only the count is structure)."""
+  from trojax.data.objects import scene_object
+  from trojax.data.tabletop import DROP_OPTIONS, initial_poses
+  from trojax.scene.clutter import ClutterOptions
+  from trojax.scene.scene import EnvSpec
+  from trojax.sim.settle import settler
+
+  from compiles import compile_events, compile_seconds
+
+  cfg = dataclasses.replace(generate.PRESETS["tiny"], resting_poses=3, scene_group=2, num_obstacles=2)
+  generate._warm_settles(cfg, ("box:0.05,0.06,0.07",))
+  obj = scene_object("box:0.05,0.06,0.07")
+  s = settler([scene_object("sphere:0.03"), scene_object("capsule:0.02,0.05")], EnvSpec("shelf", (0.3, 1.0, 0.4, 0.02)),
+              [scene_object("box:0.08,0.05,0.05")], ClutterOptions().settle)
+  T = np.tile(np.eye(4), (2, 2, 1, 1))
+  T[:, 0, :3, 3], T[:, 1, :3, 3] = (0.0, 0.2, 0.05), (0.0, -0.2, 0.05)
+  Ts = np.tile(np.eye(4), (2, 1, 1, 1))
+  Ts[:, 0, 2, 3] = 0.03
+  with compile_events() as events:
+    rest = settler([obj], "table", options=DROP_OPTIONS)(initial_poses(obj, 3, seed=0)[:, None])
+    clutter = s(T, Ts)
+  assert compile_seconds(events) < 0.5, events
+  assert rest.at_rest.all() and clutter.T_world.shape == (2, 2, 4, 4)

@@ -21,6 +21,8 @@ from trojax.sim.build import fit_primitive
 from trojax.sim.check import (DISPLACED, NOT_LIFTED, PENETRATION_ENV, SUCCESS, MAX_PEN_ENV)
 from trojax.sim.grasps import close_until_contact, procedural_box_grasp
 
+from compiles import compile_events, compile_seconds
+
 HAND = "procedural:1"  # 3 fingers, capsules and boxes, one mimic joint
 B = 4
 
@@ -96,7 +98,9 @@ def test_a_program_compiled_ahead_gives_the_same_reports(setup, force):
   compile_check(setup["hand"], setup["single"], B, protocol="force")
   runner = next(r[3] for r in reversed(_RUNNERS.values()) if r[2] is setup["single"])
   assert B in runner.compiled  # what check_grasps now runs for batches of B
-  ahead = check_grasps(setup["hand"], setup["single"], setup["T"], setup["q"], protocol="force", batch_size=B)
+  with compile_events() as events:
+    ahead = check_grasps(setup["hand"], setup["single"], setup["T"], setup["q"], protocol="force", batch_size=B)
+  assert compile_seconds(events) < 0.5, events  # nothing of the check's size traced or compiled
   for name in ("success", "displacement", "penetration_object", "contacts", "reason"):
     np.testing.assert_array_equal(np.asarray(getattr(ahead, name)), np.asarray(getattr(force, name)))
   with pytest.raises(trojax.TrojaxError, match="from points only"):

@@ -19,6 +19,7 @@ from trojax.scene import EnvSpec, Scene, box
 from trojax.sim.penetration import env_depth, hand_shapes, plane_depth
 from trojax.sim.settle import SettleOptions, reference_settle, settler
 
+from compiles import compile_events, compile_seconds
 from simref import box_grasp, mujoco_env_depths
 
 HAND = "procedural:1"
@@ -175,3 +176,13 @@ def test_settle_reports_bodies_still_moving(drops):
   res = s(high[:, None])
   assert not res.at_rest.any() and res.time == pytest.approx(0.25)
   assert np.all(res.speed > 1.0)  # about g t = 2.4 m/s
+
+
+def test_a_settle_compiled_ahead_runs_without_compiling(drops):
+  obj, T0, _ = drops
+  s = settler([obj], "table", options=SettleOptions(min_time=0.25, max_time=0.25))
+  s.compile(3)  # a batch size no other test uses
+  with compile_events() as events:
+    res = s(T0[:3, None])
+  assert compile_seconds(events) < 0.5, events
+  np.testing.assert_array_equal(res.T_world, s(T0[:3, None]).T_world)  # deterministic, as run

@@ -4,15 +4,16 @@
 # One call: GPU data (4 workers, one per hand) -> its shards back -> 10M training on them with MJX evaluation.
 # DATA_S / TRAIN_S: seconds each part may take (defaults fill the 10-min command limit; pass less
 # when the session has less device time left). Each part keeps ~85 s for start-up and its record.
-DATA_S=${DATA_S:-285} TRAIN_S=${TRAIN_S:-235}
+# TYPES: grasp types (power,precision; stage 1 takes ~100 s a type before any stage 2 starts).
+DATA_S=${DATA_S:-285} TRAIN_S=${TRAIN_S:-235} TYPES=${TYPES:-power,precision}
 # The data parent process only watches its 4 workers: it must not preallocate the GPU they share.
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 . experiments/device/env.sh
 nvidia-smi -L; python3 -c "import jax,mujoco;print(jax.__version__,mujoco.__version__,jax.devices())"; date
-TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -k 30 -s INT $DATA_S python3 experiments/bench_data.py --preset gpu --out runs/gpu --objects 'gpu[:50]' --workers 4 --check-workers 3 --budget $((DATA_S - 85)) --iterations 8 > $OUT/data.log 2>&1
+TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -k 30 -s INT $DATA_S python3 experiments/bench_data.py --preset gpu --out runs/gpu --objects 'gpu[:50]' --workers 4 --check-workers 3 --budget $((DATA_S - 85)) --iterations 8 --grasp-types $TYPES > $OUT/data.log 2>&1
 echo "bench_data rc $?"; date
 tar czf $OUT/gpu_data.tgz runs/gpu; cat $OUT/bench_data.md
 for f in runs/gpu/*/generate.log; do echo "== $f"; tr '\r' '\n' < $f | grep -v "it/s\]$\|unit/s\]$" | grep -v "^ *$" | tail -4; done
-TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 --vqvae-steps 200 --time-limit $((TRAIN_S - 85)) --eval-every 1500 --eval-scenes 2 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export.npz > $OUT/train.log 2>&1
+TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 --vqvae-steps 200 --time-limit $((TRAIN_S - 85)) --eval-every 1500 --eval-scenes 1 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export.npz > $OUT/train.log 2>&1
 echo "bench_train rc $?"; date
 cp /tmp/run/diffusion/log.jsonl $OUT/train_log.jsonl; cat $OUT/bench_train.md; tr '\r' '\n' < $OUT/train.log | tail -4

@@ -30,6 +30,7 @@ import hashlib
 import json
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -219,7 +220,7 @@ def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: s
     kind = KINDS[int(rng.integers(len(KINDS)))]
     scenes = build_scenes(hand, oid, tab.T_world_object[grp], tab.T_world_root[grp], tab.q[grp], kind=kind,
                           pool=cfg.obstacle_pool, num_obstacles=cfg.num_obstacles,
-                          seed=int(rng.integers(2**31)))
+                          seed=int(rng.integers(2**31)), pad_to=_settle_bodies(cfg))
     counts["clutter_tried"] += len(grp)
     for j, cs in enumerate(scenes):
       if cs is None:
@@ -240,6 +241,46 @@ def _unit(cfg: GenerateConfig, hand_name: str, oid: str, floating: dict, name: s
                        D_env=d["D_env"], D_avg=d["D_avg"], cloud_seed=cloud_seed,
                        scene_id=unit_seed(cfg.seed, f"{name}/{g0}/{j}") % (2**62)))
   return (schema.pack_rows(rows) if rows else None), counts
+
+
+def _settle_bodies(cfg: GenerateConfig) -> int:
+  """Bodies in a unit's clutter settle model: the fixed obstacle count, or the range's maximum
+  when every scene group draws its own count (the rest parked), so that one program per
+  environment kind serves every count (on an H100 each program is a compile of its own)."""
+  from trojax.scene.clutter import NUM_OBSTACLES
+
+  return cfg.num_obstacles if cfg.num_obstacles is not None else NUM_OBSTACLES[1]
+
+
+def _warm_settles(cfg: GenerateConfig, ids: tuple[str, ...]) -> None:
+  """Compile the MJX settle programs that stages 2-3 share across units, while stage 1 runs
+  (its PPO compile keeps one core busy for ~100 s on a CPU and leaves the other idle): the
+  tabletop drop of the first object of each primitive kind (sizes are data, but MuJoCo's derived
+  body flags can still split a kind: box:0.08,0.05,0.05 compiles apart from box:0.05,0.06,0.07;
+  mesh objects compile one each and are left to their units) and the clutter settle of each
+  environment kind (box geometry: one program per kind for `_settle_bodies` bodies).
+  A failure here is left to the unit that hits it again, which reports it."""
+  from trojax.data.objects import object_set, parse, scene_object
+  from trojax.data.tabletop import DROP_OPTIONS
+  from trojax.scene.clutter import ClutterOptions
+  from trojax.scene.scene import EnvSpec
+  from trojax.sim.settle import settler
+
+  try:
+    first = {}
+    for oid in ids:
+      kind = parse(oid)[0] if ":" in oid else None
+      if kind in ("box", "sphere", "capsule"):
+        first.setdefault(kind, oid)
+    for oid in first.values():
+      settler([scene_object(oid)], "table", options=DROP_OPTIONS).compile(cfg.resting_poses)
+    if ids:
+      pool = object_set(cfg.obstacle_pool)
+      obstacles = [scene_object(pool[k % len(pool)]) for k in range(_settle_bodies(cfg))]
+      for kind in KINDS:
+        settler(obstacles, EnvSpec(kind), [scene_object(ids[0])], ClutterOptions().settle).compile(cfg.scene_group)
+  except Exception:  # noqa: BLE001
+    pass
 
 
 def _passes_clutter(hand, scene, T_world_root, q) -> bool:
@@ -299,10 +340,15 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
         t_stage1[0] += time.perf_counter() - ts
     return per_hand[h]
 
+  warm = threading.Thread(target=_warm_settles, args=(cfg, ids), name="trojax-settle-warm", daemon=True)
+  warm.start()
+
   def unit(h, oid, name):
     if budget_s is not None and time.perf_counter() - t0 > budget_s:
       raise OutOfTime(f"time budget of {budget_s:.0f} s reached before unit {name}")
-    return _unit(cfg, h, oid, floating(h)[oid], name)
+    grasps = floating(h)[oid]
+    warm.join()
+    return _unit(cfg, h, oid, grasps, name)
 
   units = [(f"{h}/{oid}", lambda h=h, oid=oid: unit(h, oid, f"{h}/{oid}")) for h in cfg.hands for oid in ids]
   # Rows a resumed run found finished: the rate counts only what this call made in its time.

@@ -42,6 +42,7 @@ from trojax.scene.objects import SceneObject
 from trojax.sim.settle import SettleOptions, SettleResult, settler
 
 DROP_HEIGHT = (0.01, 0.10)  # m, lowest point above the table at release
+DROP_OPTIONS = SettleOptions(geometry="exact")
 TOLERANCE = 0.001  # m, deepest allowed hand/arm point below the table
 
 
@@ -95,7 +96,7 @@ def initial_poses(obj, num: int, *, seed: int = 0, height=DROP_HEIGHT) -> np.nda
   return T
 
 
-def drop(obj, T_init, *, options: SettleOptions = SettleOptions(geometry="exact")) -> SettleResult:
+def drop(obj, T_init, *, options: SettleOptions = DROP_OPTIONS) -> SettleResult:
   """Settle the object on the table from poses (N,4,4) -> SettleResult with K = 1 (raw poses)."""
   obj = _object(obj)
   s = settler([obj], "table", options=options)
@@ -113,7 +114,7 @@ def snap(obj, T_world_object) -> np.ndarray:
 
 
 def resting_poses(object_id, num: int = 128, *, seed: int = 0,
-                  options: SettleOptions = SettleOptions(geometry="exact")) -> np.ndarray:
+                  options: SettleOptions = DROP_OPTIONS) -> np.ndarray:
   """(P,4,4) T_world_object resting on the table z = 0, P <= num (those that came to rest)."""
   if int(num) < 1:
     raise TrojaxError(f"num: expected a positive number of drops, got {num}")

@@ -333,11 +333,13 @@ def _release(rng, radii, region, centre, env, opt: ClutterOptions):
 
 def build_scenes(hand, object_id: str, T_world_object, T_world_root, q, *, kind: str | None = None,
                  env: EnvSpec | None = None, obstacle_ids=None, pool="primitives", num_obstacles=None,
-                 seed: int = 0, description=None, sim_options=None,
+                 seed: int = 0, description=None, sim_options=None, pad_to: int | None = None,
                  options: ClutterOptions = ClutterOptions()) -> list[ClutterScene | None]:
   """B clutter scenes for B stage-2 rows of one target: T_world_object (B,4,4) resting poses,
   T_world_root (B,4,4) and q (B,J) the grasps in them. One environment (`env`, or drawn from
-  `kind`) and one obstacle set (`obstacle_ids`, or `num_obstacles` drawn from `pool`) per call."""
+  `kind`) and one obstacle set (`obstacle_ids`, or `num_obstacles` drawn from `pool`) per call.
+  pad_to: settle in a model of at least this many bodies, the extra ones parked (trojax.sim.settle),
+  so that calls drawing 15-25 obstacles share one compiled program per environment kind."""
   from trojax.data.objects import object_set, scene_object
   from trojax.sim.check import _check_grasps_input, _hand
   from trojax.sim.penetration import hand_shapes
@@ -375,8 +377,10 @@ def build_scenes(hand, object_id: str, T_world_object, T_world_root, q, *, kind:
       out[b] = ClutterScene(object_id, env, placed[b][0], placed[b][1], qs[b], b, (), np.zeros((0, 4, 4)), regions[b])
     return out
   obstacles = [scene_object(i) for i in obstacle_ids]
-  s = settler(obstacles, env, [target], options.settle)
-  kept, T_obs = _settle_rows(rng, s, target, [placed[b][0] for b in ok], [regions[b] for b in ok], env, options, B)
+  pad = [obstacles[k % len(obstacles)] for k in range(max(0, (pad_to or 0) - len(obstacles)))]
+  s = settler(obstacles + pad, env, [target], options.settle)
+  kept, T_obs = _settle_rows(rng, s, len(obstacles), target, [placed[b][0] for b in ok], [regions[b] for b in ok],
+                             env, options, B)
   for j, b in enumerate(ok):
     idx = np.flatnonzero(kept[j])
     out[b] = ClutterScene(object_id, env, placed[b][0], placed[b][1], qs[b], b,
@@ -393,21 +397,22 @@ def _local_vertices(obj, mode: str) -> np.ndarray:
   return v @ T[:3, :3].T + T[:3, 3]
 
 
-def _settle_rows(rng, s, target, T_targets, regions, env, opt: ClutterOptions, batch: int):
-  """Release, settle and filter the obstacles of every placed row -> kept (n,K), T (n,K,4,4)."""
-  n, K = len(T_targets), s.num_bodies
-  radii = np.linalg.norm(s.extents, axis=1) / 2
+def _settle_rows(rng, s, K: int, target, T_targets, regions, env, opt: ClutterOptions, batch: int):
+  """Release, settle and filter the first K bodies of `s` (the obstacles; any others stay
+  parked) for every placed row -> kept (n,K), T (n,K,4,4)."""
+  n, M = len(T_targets), s.num_bodies
+  radii = np.linalg.norm(s.extents[:K], axis=1) / 2
   target_ext = _local_vertices(target, opt.settle.geometry)
-  park = np.stack([s.park_pose(k) for k in range(K)])
-  T0, alive = np.tile(park, (n, 1, 1, 1)), np.zeros((n, K), bool)
+  park = np.stack([s.park_pose(k) for k in range(M)])
+  T0, alive = np.tile(park, (n, 1, 1, 1)), np.zeros((n, M), bool)
   for j in range(n):
     target_xy = (target_ext @ T_targets[j][:3, :3].T + T_targets[j][:3, 3])[:, :2]
     keep_out = hull2d(np.concatenate([regions[j], target_xy]))
     c, R, ok = _release(rng, radii, keep_out, T_targets[j][:2, 3], env, opt)
     T_body = np.tile(np.eye(4), (K, 1, 1))
     T_body[:, :3, :3], T_body[:, :3, 3] = R, c
-    T0[j, ok] = (T_body @ np.linalg.inv(s.T_object_body))[ok]
-    alive[j] = ok
+    T0[j, :K][ok] = (T_body @ np.linalg.inv(s.T_object_body[:K]))[ok]
+    alive[j, :K] = ok
   local = [_local_vertices(o, opt.settle.geometry) for o in s.bodies]
   pad = np.arange(batch) % n  # a fixed batch size: one compile per call size
   Ts = np.stack(T_targets)[:, None]
@@ -421,7 +426,7 @@ def _settle_rows(rng, s, target, T_targets, regions, env, opt: ClutterOptions, b
     T = np.where(alive[..., None, None], T, park[None])
     if not dropped.any():
       break
-  return alive, T
+  return alive[:, :K], T[:, :K]
 
 
 def valid_obstacles(T_world_obstacles, obstacles, region, env: EnvSpec,

@@ -180,6 +180,19 @@ class Settler:
     finite = np.isfinite(T).all(axis=(-2, -1))
     return SettleResult(T, rest & finite, speed, spin, t)
 
+  def compile(self, batch: int) -> None:
+    """Compile, without running, the programs a call with `batch` elements runs (jax then
+    reuses them), so that work can go on while another thread or process keeps the CPU busy."""
+    o, K, S = self.options, self.num_bodies, len(self.statics)
+    layout = (max(1, int(round(o.chunk / o.timestep))), self.static_ids, K)
+    with float32():
+      mx = _device_model(self)
+      # Concrete (zero) inputs, not ShapeDtypeStructs: the data pytree that _init returns must be
+      # the very structure a call passes, or jax compiles a second program for the call.
+      d = _init(mx, jnp.zeros((batch, 7 * K), jnp.float32))
+      z = lambda n: jnp.zeros((batch, S, n), jnp.float32)
+      _chunk.lower(layout, mx, d, z(3), z(4)).compile()
+
   def _inputs(self, T_init, T_static):
     T0 = np.asarray(T_init, np.float64)
     K, S = self.num_bodies, len(self.statics)
