@@ -36,6 +36,8 @@ from trojax.scene.clutter import ClutterOptions, build_scenes  # noqa: E402
 from trojax.sim.settle import settler  # noqa: E402
 
 KINDS = ("table", "shelf", "box")
+HEADER = ["contacts per body", "calls", "total s", "median later call s", "obstacles kept", "median deepest mm",
+          "max deepest mm"]
 
 
 def groups(ds, group: int, limit: int) -> list[tuple]:
@@ -111,10 +113,8 @@ def main(argv=None) -> None:
     later = t[len(KINDS):] if len(t) > len(KINDS) else t
     rows.append([pb or "all", len(t), round(float(t.sum()), 1), round(float(np.median(later)), 2),
                  r["kept"], round(float(np.median(r["depth"])) * 1e3, 2), round(float(np.max(r["depth"])) * 1e3, 2)])
-    print(benchlib.table(["contacts per body", "calls", "total s", "median later call s", "obstacles kept",
-                          "median deepest mm", "max deepest mm"], rows[-1:]), flush=True)
-  text = benchlib.table(["contacts per body", "calls", "total s", "median later call s", "obstacles kept",
-                         "median deepest mm", "max deepest mm"], rows)
+    print(benchlib.table(HEADER, rows[-1:]), flush=True)
+  text = benchlib.table(HEADER, rows)
   text += (f"\n\n{len(gs)} build_scenes calls of up to {a.group} rows from {a.data} (15 primitive obstacles, "
            f"kinds {', '.join(KINDS)} in turn, the same seeds per setting); 'total' includes one compile per kind "
            "and setting; deepest: C MuJoCo contacts on the settled poses (box geometry), per scene.\n")

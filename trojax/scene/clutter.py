@@ -411,8 +411,9 @@ def _settle_rows(rng, s, K: int, target, T_targets, regions, env, opt: ClutterOp
     c, R, ok = _release(rng, radii, keep_out, T_targets[j][:2, 3], env, opt)
     T_body = np.tile(np.eye(4), (K, 1, 1))
     T_body[:, :3, :3], T_body[:, :3, 3] = R, c
-    T0[j, :K][ok] = (T_body @ np.linalg.inv(s.T_object_body[:K]))[ok]
-    alive[j, :K] = ok
+    idx = np.flatnonzero(ok)  # of the first K bodies; the rest stay parked
+    T0[j, idx] = (T_body @ np.linalg.inv(s.T_object_body[:K]))[idx]
+    alive[j, idx] = True
   local = [_local_vertices(o, opt.settle.geometry) for o in s.bodies]
   pad = np.arange(batch) % n  # a fixed batch size: one compile per call size
   Ts = np.stack(T_targets)[:, None]

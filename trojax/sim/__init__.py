@@ -7,6 +7,7 @@ from trojax.sim.closing import closing_scores, closing_signs, protocol_targets
 from trojax.sim.metrics import diversity_pca, diversity_std, grasp_vectors
 
 __all__ = ["PROTOCOLS", "REASONS", "GraspReport", "Sim", "SimOptions", "build_sim", "check_grasps",
-           "closing_scores", "compile_check", "closing_signs", "diversity_pca", "diversity_std", "grasp_vectors", "mjcf",
+           "closing_scores", "closing_signs", "compile_check", "diversity_pca", "diversity_std", "grasp_vectors",
+           "mjcf",
            "protocol_targets", "reference_check", "reference_check_grasps",
            "reference_check_scenes"]
