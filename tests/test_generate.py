@@ -159,7 +159,7 @@ def test_settle_programs_compiled_during_stage_1_serve_other_objects_and_scenes(
   from compiles import compile_events, compile_seconds
 
   cfg = dataclasses.replace(generate.PRESETS["tiny"], resting_poses=3, scene_group=2, num_obstacles=2)
-  generate._warm_settles(cfg, ("box:0.05,0.06,0.07",))
+  generate._warm_settles(cfg, ("box:0.05,0.06,0.07",), kinds=("shelf",))  # one kind: CI time
   obj = scene_object("box:0.05,0.06,0.07")
   s = settler([scene_object("sphere:0.03"), scene_object("capsule:0.02,0.05")], EnvSpec("shelf", (0.3, 1.0, 0.4, 0.02)),
               [scene_object("box:0.08,0.05,0.05")], ClutterOptions().settle)

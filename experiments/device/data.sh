@@ -4,12 +4,14 @@
 # GPU data run (issue 5): the gpu preset on gpu[:50], four workers (one per hand), stopped
 # before the 10-min command limit; the dataset comes back as $OUT/gpu_data.tgz (resumable).
 # DATA_S: seconds the generation may take (the default fills the limit); ~120 s go to start-up.
-DATA_S=${DATA_S:-540}  # ITERS: PPO iterations per policy (8: the 2026-12-17 H200 run)
+# ITERS: PPO iterations per policy (8: the 2026-12-17 H200 run); TYPES: grasp types (a folder
+# resumes only under the types that started it).
+DATA_S=${DATA_S:-540} TYPES=${TYPES:-power,precision}
 # The parent process only watches its 4 workers: it must not preallocate the GPU they share.
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 . experiments/device/env.sh
 nvidia-smi -L; python3 -c "import jax,mujoco;print(jax.__version__,mujoco.__version__,jax.devices())"; date
-TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -k 30 -s INT $DATA_S python3 experiments/bench_data.py --preset gpu --out runs/gpu --objects 'gpu[:50]' --workers 4 --check-workers 3 --budget $((DATA_S - 120)) --iterations ${ITERS:-8} > $OUT/data.log 2>&1
+TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -k 30 -s INT $DATA_S python3 experiments/bench_data.py --preset gpu --out runs/gpu --objects 'gpu[:50]' --workers 4 --check-workers 3 --budget $((DATA_S - 120)) --iterations ${ITERS:-8} --grasp-types $TYPES > $OUT/data.log 2>&1
 echo "bench_data rc $?"; date
 tar czf $OUT/gpu_data.tgz runs/gpu; ls -la $OUT
 cat $OUT/bench_data.md

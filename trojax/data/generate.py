@@ -252,7 +252,7 @@ def _settle_bodies(cfg: GenerateConfig) -> int:
   return cfg.num_obstacles if cfg.num_obstacles is not None else NUM_OBSTACLES[1]
 
 
-def _warm_settles(cfg: GenerateConfig, ids: tuple[str, ...]) -> None:
+def _warm_settles(cfg: GenerateConfig, ids: tuple[str, ...], kinds: tuple[str, ...] = KINDS) -> None:
   """Compile the MJX settle programs that stages 2-3 share across units, while stage 1 runs
   (its PPO compile keeps one core busy for ~100 s on a CPU and leaves the other idle): the
   tabletop drop of the first object of each primitive kind (sizes are data, but MuJoCo's derived
@@ -277,7 +277,7 @@ def _warm_settles(cfg: GenerateConfig, ids: tuple[str, ...]) -> None:
     if ids:
       pool = object_set(cfg.obstacle_pool)
       obstacles = [scene_object(pool[k % len(pool)]) for k in range(_settle_bodies(cfg))]
-      for kind in KINDS:
+      for kind in kinds:
         settler(obstacles, EnvSpec(kind), [scene_object(ids[0])], ClutterOptions().settle).compile(cfg.scene_group)
   except Exception:  # noqa: BLE001
     pass
