@@ -51,7 +51,7 @@ Per row:
    keeps every row stepping, so the budget is shorter than settle's default 3 s) and with the
    deepest `settle.contacts_per_body` = 8 x K contacts of each step (MJX emits 4 per box pair,
    touching or not: ~2,900 rows for 15 obstacles; 8 per body, enough for a box on the floor
-   leaning on another, ran a later call 2.4x faster on the CPU with the same obstacles kept,
+   leaning on another, ran a later call 2.4-3.7x faster on the CPU with the same obstacles kept,
    experiments/bench_settle.py), then discard the obstacles that are not at rest, whose footprint touches the forbidden region, or
    that are outside the environment. Footprint test: the 2-D convex hull of the projected
    corners of the obstacle's settle box (which encloses the object) is separated from the
