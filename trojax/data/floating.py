@@ -123,6 +123,10 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
   # share them (and their host-side table); cfg.seed drives PPO.
   env_cfg = dataclasses.replace(env_config or EnvConfig(), grasp_type=grasp_type)
   env = GraspEnv(hand, tuple(object_ids), env_cfg)
+  if progress and env.aim_prior is not None:
+    aims, prior = env.aim_prior
+    print(f"approach aim: {np.round(env.aim * 100, 1).tolist()} cm in the palm frame; closing prior per "
+          f"candidate (x from {np.round(aims[1] * 100, 1).tolist()} cm): " + " ".join(f"{p:.0%}" for p in prior))
   if cfg.ppo.unroll_length % env.episode_length:
     raise TrojaxError(f"FloatingConfig.ppo.unroll_length={cfg.ppo.unroll_length}: must be a multiple of "
                       f"the episode length {env.episode_length} (whole episodes per iteration)")

@@ -64,6 +64,9 @@ class GenerateConfig:
   # Keep a stage-3 row only if its grasp passes the clutter check in its scene (C MuJoCo, protocol
   # defaults; about 0.1-0.2 s a row on one CPU core).
   clutter_check: bool = True
+  # Stage 1's approach aim (trojax.sim.grasp_env.EnvConfig.aim): the palm point facing the object
+  # at the start, or "calibrate" (one zero-action rollout per hand picks it).
+  aim: tuple[float, float, float] | str = (0.0, 0.0, 0.0)
 
 
 PRESETS = {
@@ -81,7 +84,7 @@ PRESETS = {
     # compiles (docs/BENCHMARKS.md, data generation); mixed subsets compile a third as many.
     "gpu": GenerateConfig(hands=("allegro", "barrett", "schunk_svh", "shadow"), objects="gpu",
                           iterations=16, num_envs=512, resting_poses=128, floating_per_object=16,
-                          tabletop_per_object=16, scene_group=16),
+                          tabletop_per_object=16, scene_group=16, aim="calibrate"),
 }
 
 
@@ -108,6 +111,7 @@ def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...],
   check_workers: processes for the force check of the saved grasps (the same grasps with any)."""
   from trojax.data.floating import FloatingConfig, floating_grasps
   from trojax.hand.library import load_hand
+  from trojax.sim.grasp_env import EnvConfig
 
   hand = load_hand(hand_name)
   results = {t: [] for t in cfg.grasp_types}
@@ -122,7 +126,7 @@ def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...],
                             validate=cfg.validate, check_workers=check_workers)
         if progress:
           print(f"stage 1: {hand_name} {t} grasps on {len(sub)} objects, {cfg.iterations} PPO iterations")
-        g = floating_grasps(hand, sub, t, fc, progress=progress)
+        g = floating_grasps(hand, sub, t, fc, env_config=EnvConfig(aim=cfg.aim), progress=progress)
         steps = np.array([-1 if s is None else s for s in g.steps_to_half], np.int64)
         curve = np.array([[h["episode_return"], float(np.sum(h["terminal_sum/success"])), h["episodes"]]
                           for h in g.history], np.float64)

@@ -89,6 +89,7 @@ DBAR_MAX = 0.2  # m: distance terms saturate here
 RESIDUAL = 0.3  # finger actions move the closing fraction by up to this much off the schedule
 HOLD_DAMPING = 20.0  # 1/s: the object's velocity decays at this rate while grasping
 KIND_INDEX = {k: i for i, k in enumerate(objects_lib.GRASP_KINDS)}
+AIM_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25)  # candidate aims, x the open fingers' centroid
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +99,13 @@ class EnvConfig:
   approaches: int = APPROACHES
   standoff: float = STANDOFF
   seed: int = 0
+  # The palm-frame point (on the palm plane) that faces the object's centre at the start, or
+  # "calibrate": the one of AIM_FRACTIONS x the open fingers' centroid whose closing prior holds
+  # most (`calibrated_aim`). The palm centre (the default) suits Barrett; on Allegro and Schunk SVH
+  # the closing fingers then land beside the object (closing prior 36% and 2% against 97% and 47%
+  # 5-7 cm toward the fingers, docs/BENCHMARKS.md).
+  aim: tuple[float, float, float] | str = (0.0, 0.0, 0.0)
+  calibrate_envs: int = 64  # zero-action episodes per candidate aim
   # Pyramidal cones: 4.2x cheaper per step than the check's elliptic ones (Allegro, 128 envs, CPU)
   # and softer in friction, so a grasp that holds here errs on the side of holding in the check.
   sim: SimOptions = SimOptions(iterations=4, ls_iterations=4, cone="pyramidal", impratio=1.0)
@@ -284,6 +292,18 @@ class GraspEnv(_env_base()):
     self._J = J
     self._obs_size = 3 * J + 6 + 3 + 6 + 3 + len(self._finger_rows) + 1 + 3 + 3 + 3 + 1
     self._feature_size = 6 + J
+    self.aim_prior = None  # (candidate aims (C,3), their closing priors (C,)) when calibrated
+    aim = cfg.aim
+    if isinstance(aim, str):
+      if aim != "calibrate":
+        raise TrojaxError(f"EnvConfig.aim: expected 3 numbers (m, palm frame) or 'calibrate', got {aim!r}")
+      aim = calibrated_aim(self)
+    self.aim = np.asarray(aim, np.float64).ravel()
+    if self.aim.shape != (3,) or not np.isfinite(self.aim).all():
+      raise TrojaxError(f"EnvConfig.aim: expected 3 finite numbers (m, palm frame), got {cfg.aim!r}")
+    T = aimed(jnp.asarray(self.table["T_object_root"], jnp.float32), self.aim, hand.T_root_palm)
+    self.table = dict(self.table, T_object_root=np.asarray(T))  # the cached table stays unaimed
+    self._tab = dict(self._tab, T_object_root=T)
 
   # ------------------------------------------------------------------ brax API
 
@@ -327,14 +347,18 @@ class GraspEnv(_env_base()):
                      body_inertia=m.body_inertia.at[self._obj_body].set(t["inertia"][o]))
 
   def reset(self, rng):
+    return self._reset(rng, self._tables()["T_object_root"])
+
+  def _reset(self, rng, T_object_root):
+    """reset with the approach poses T_object_root (O,A,4,4) (the calibration tries several)."""
     from brax.envs.base import State
     from mujoco import mjx
 
     t = self._tables()
     k_obj, k_app, k_push, k_next = jax.random.split(rng, 4)
     o = jax.random.randint(k_obj, (), 0, self.num_objects)
-    a = jax.random.randint(k_app, (), 0, t["T_object_root"].shape[1])
-    T_root_obj = se3.inverse(t["T_object_root"][o, a])
+    a = jax.random.randint(k_app, (), 0, T_object_root.shape[1])
+    T_root_obj = se3.inverse(T_object_root[o, a])
     qpos = self._d0.qpos.at[jnp.asarray(self._q_adr)].set(jnp.asarray(self._q_open, jnp.float32))
     qpos = qpos.at[self._obj_q:self._obj_q + 3].set(T_root_obj[:3, 3])
     qpos = qpos.at[self._obj_q + 3:self._obj_q + 7].set(se3.matrix_to_quat(T_root_obj[:3, :3]))
@@ -409,6 +433,22 @@ class GraspEnv(_env_base()):
     return state.replace(pipeline_state=d, obs=obs, reward=r, done=fdone, info=info,
                          metrics=self._metrics(o, success.astype(jnp.float32), fdone, slip, rise))
 
+  def closing_prior(self, aims, key, num_envs: int):
+    """(C,) success fraction of zero-action episodes (the closing schedule alone, the wrist
+    still) with the unaimed approaches aimed at each palm point of aims (C,3): one compiled
+    rollout, the same num_envs draws of object and approach for every candidate."""
+    T0 = self._tables()["T_object_root"]
+    zero = jnp.zeros(self.action_size)
+
+    def episode(aim, k):
+      s = self._reset(k, aimed(T0, aim, self.hand.T_root_palm))
+      s, _ = jax.lax.scan(lambda s, _: (self.step(s, zero), None), s, None, length=self.episode_length)
+      return s.metrics["success"]
+
+    keys = jax.random.split(key, num_envs)
+    per_aim = lambda aim: jnp.mean(jax.vmap(lambda k: episode(aim, k))(keys))
+    return jax.jit(jax.vmap(per_aim))(jnp.asarray(aims, jnp.float32))
+
   # ------------------------------------------------------------------ pieces
 
   def _metrics(self, o, success, done, slip, rise):
@@ -453,6 +493,54 @@ class GraspEnv(_env_base()):
              jnp.minimum(quant["fingers"] / 0.05, 2.0), jnp.minimum(quant["dbar_palm"] / 0.05, 2.0)[None],
              R_world_palm.T @ info["up"], kind, tab["size"][o] / 0.05, phase[None]]
     return jnp.concatenate([jnp.ravel(p).astype(jnp.float32) for p in parts])
+
+
+# --------------------------------------------------------------------------- the approach aim
+
+
+def aimed(T_object_root, aim, T_root_palm):
+  """T_object_root (...,4,4) slid in its palm plane so that the palm point `aim` (3,) faces the
+  object's centre where the palm origin did (the distance along the palm normal unchanged)."""
+  R = T_object_root[..., :3, :3] @ jnp.asarray(T_root_palm[:3, :3], T_object_root.dtype)
+  shift = R @ jnp.asarray(aim, T_object_root.dtype)
+  return T_object_root.at[..., :3, 3].add(-shift)
+
+
+def open_centroid(hand, q) -> np.ndarray:
+  """(3,) the finger links' surface points' centroid at q (J,), in the palm frame, on its plane."""
+  from trojax.hand.model import forward_kinematics
+
+  f = hand.features
+  rows = [g for g in range(len(f.link_index)) if f.mask[g] and f.link_index[g] != 0]
+  if not rows:
+    return np.zeros(3)
+  T = np.asarray(forward_kinematics(hand, np.linalg.inv(hand.T_root_palm), np.asarray(q, np.float32)), np.float64)
+  links = np.asarray(f.link_index)[rows]
+  pts = np.einsum("gij,gpj->gpi", T[links, :3, :3], np.asarray(f.points)[rows]) + T[links, None, :3, 3]
+  c = pts.reshape(-1, 3).mean(0)
+  c[2] = 0.0
+  return c
+
+
+_AIMS: dict = {}
+
+
+def calibrated_aim(env: GraspEnv) -> np.ndarray:
+  """The candidate aim (AIM_FRACTIONS x the open fingers' centroid) whose closing prior holds most,
+  one per hand, subset and approach settings (both grasp types share it; env.aim_prior keeps
+  the candidates' priors). Costs one compiled zero-action rollout of C x calibrate_envs episodes."""
+  from trojax.sim.check import float32
+
+  c = env.cfg
+  key = (id(env.hand), env.object_ids, c.approaches, c.standoff, c.seed, c.calibrate_envs, c.sim)
+  if key not in _AIMS:
+    aims = np.outer(AIM_FRACTIONS, open_centroid(env.hand, env._q_open))
+    with float32():
+      prior = np.asarray(env.closing_prior(aims, jax.random.PRNGKey(c.seed), c.calibrate_envs))
+    _AIMS[key] = (env.hand, aims, prior)
+  _, aims, prior = _AIMS[key]
+  env.aim_prior = (aims, prior)
+  return aims[int(np.argmax(prior))]
 
 
 # --------------------------------------------------------------------------- helpers
