@@ -159,6 +159,36 @@ def test_open_hand_drops_the_object_and_a_closing_hand_can_hold_it(env, fns):
   assert (np.asarray(outs["close"].metrics["rise"])[held] >= 0.02).all()
 
 
+def test_an_aim_puts_that_palm_point_where_the_palm_centre_faced_the_object(env):
+  from trojax.sim.grasp_env import aimed
+
+  P = np.asarray(env.hand.T_root_palm)
+  T = np.asarray(env.table["T_object_root"], np.float64)[:, :5]  # the env's own (aim 0) approaches
+  aim = np.array([0.03, -0.01, 0.0])
+  T2 = np.asarray(aimed(jnp.asarray(T), aim, P), np.float64)
+  palm, palm2 = T @ P, T2 @ P
+  np.testing.assert_allclose(palm2[..., :3, :3], palm[..., :3, :3], atol=1e-6)  # same orientation
+  point = np.einsum("...ij,j->...i", palm2[..., :3, :3], aim) + palm2[..., :3, 3]
+  np.testing.assert_allclose(point, palm[..., :3, 3], atol=1e-6)
+
+
+def test_closing_prior_is_the_zero_action_episodes_success(env, fns):
+  """The calibration's one-program rollout measures what the env's own reset and step loop does
+  with the same draws (the palm centre as aim: the env's approaches as they are)."""
+  reset, step = fns
+  key = jax.random.PRNGKey(5)
+  with float32():
+    prior = np.asarray(env.closing_prior(np.zeros((1, 3)), key, N))
+    s = reset(jax.random.split(key, N))
+    for _ in range(env.episode_length):
+      s = step(s, jnp.zeros((N, env.action_size)))
+  loop = np.asarray(s.metrics["success"])
+  assert loop.sum() >= 3  # the closing schedule alone holds some: the comparison means something
+  # One program against a loop of jitted steps: XLA may fuse differently, so a marginal episode
+  # may flip; more than two of 48 would be a different measurement.
+  assert abs(prior[0] * N - loop.sum()) <= 2, (prior[0] * N, loop.sum())
+
+
 # --------------------------------------------------------------------------- a short PPO run
 
 

@@ -15,4 +15,4 @@ TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -k 30 -s INT $DATA_S python3 experim
 echo "bench_data rc $?"; date
 tar czf $OUT/gpu_data.tgz runs/gpu; ls -la $OUT
 cat $OUT/bench_data.md
-for f in runs/gpu/*/generate.log; do echo "== $f"; tr '\r' '\n' < $f | grep -v "it/s\]$\|unit/s\]$" | grep -v "^ *$" | tail -6; done
+for f in runs/gpu/*/generate.log; do echo "== $f"; grep -a "approach aim\|validation:" $f | head -4; tr '\r' '\n' < $f | grep -v "it/s\]$\|unit/s\]$" | grep -v "^ *$" | tail -6; done

@@ -11,7 +11,10 @@ Model (one MJCF for the whole subset, built on trojax.sim.build's hand):
   WRIST_OMEGA: critically damped, no gravity to fight). The fingers are trojax.sim.build's.
 * The approach: instead of moving the hand to a sampled pose around the object, the object is put
   at the inverse pose in front of the hand, so the wrist joints start at zero (no gimbal lock) and
-  "world up" for the lift is the object's +z expressed in this frame. Gravity is off; the lifting
+  "world up" for the lift is the object's +z expressed in this frame. The approach faces the
+  object's centre with a palm point, EnvConfig.aim: the palm centre, or "calibrate": the
+  candidate toward the fingers whose closing prior (zero actions) holds most, found by one
+  rollout per hand (`calibrated_aim`; on Schunk SVH the palm centre's prior was 0-2%). Gravity is off; the lifting
   phase applies the object's weight m g along -up as an external force and raises the wrist along
   +up, which is the same physics for a gravity-compensated hand.
 * While grasping, the floating object is held by a soft fixture: its velocity decays at
