@@ -13,7 +13,7 @@ nvidia-smi -L; python3 -c "import jax,mujoco;print(jax.__version__,mujoco.__vers
 TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -k 30 -s INT $DATA_S python3 experiments/bench_data.py --preset gpu --out runs/gpu --objects 'gpu[:50]' --workers 4 --check-workers 3 --budget $((DATA_S - 85)) --iterations 8 --grasp-types $TYPES > $OUT/data.log 2>&1
 echo "bench_data rc $?"; date
 tar czf $OUT/gpu_data.tgz runs/gpu; cat $OUT/bench_data.md
-for f in runs/gpu/*/generate.log; do echo "== $f"; tr '\r' '\n' < $f | grep -v "it/s\]$\|unit/s\]$" | grep -v "^ *$" | tail -4; done
+for f in runs/gpu/*/generate.log; do echo "== $f"; grep -a "approach aim\|validation:" $f | head -4; tr '\r' '\n' < $f | grep -v "it/s\]$\|unit/s\]$" | grep -v "^ *$" | tail -4; done
 TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 --vqvae-steps 200 --time-limit $((TRAIN_S - 85)) --eval-every 1500 --eval-scenes 1 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export.npz > $OUT/train.log 2>&1
 echo "bench_train rc $?"; date
 cp /tmp/run/diffusion/log.jsonl $OUT/train_log.jsonl; cat $OUT/bench_train.md; tr '\r' '\n' < $OUT/train.log | tail -4
