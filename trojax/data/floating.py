@@ -125,8 +125,9 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
   env = GraspEnv(hand, tuple(object_ids), env_cfg)
   if progress and env.aim_prior is not None:
     aims, prior = env.aim_prior
-    print(f"approach aim: {np.round(env.aim * 100, 1).tolist()} cm in the palm frame; closing prior per "
-          f"candidate (x from {np.round(aims[1] * 100, 1).tolist()} cm): " + " ".join(f"{p:.0%}" for p in prior))
+    print(f"approach aim: {np.linalg.norm(env.aim) * 100:.1f} cm from the palm centre; closing prior "
+          "there and at the other candidates: " + ", ".join(
+              f"{np.linalg.norm(a) * 100:.1f} cm {p:.0%}" for a, p in zip(aims, prior)))
   if cfg.ppo.unroll_length % env.episode_length:
     raise TrojaxError(f"FloatingConfig.ppo.unroll_length={cfg.ppo.unroll_length}: must be a multiple of "
                       f"the episode length {env.episode_length} (whole episodes per iteration)")

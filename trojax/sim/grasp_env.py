@@ -14,9 +14,10 @@ Model (one MJCF for the whole subset, built on trojax.sim.build's hand):
   "world up" for the lift is the object's +z expressed in this frame. The approach faces the
   object's centre with a palm point, EnvConfig.aim: the palm centre, or "calibrate": the
   candidate toward the fingers whose closing prior (zero actions) holds most, found by one
-  rollout per hand (`calibrated_aim`; on Schunk SVH the palm centre's prior was 0-2%). Gravity is off; the lifting
-  phase applies the object's weight m g along -up as an external force and raises the wrist along
-  +up, which is the same physics for a gravity-compensated hand.
+  rollout per hand (`calibrated_aim`; Schunk SVH's prior is 0% at its palm centre, 44% at 7.4
+  cm toward the fingers). Gravity is off; the lifting phase applies the object's weight m g
+  along -up as an external force and raises the wrist along +up, which is the same physics for
+  a gravity-compensated hand.
 * While grasping, the floating object is held by a soft fixture: its velocity decays at
   HOLD_DAMPING = 20/s (a 50 ms time constant), so a finger touching first nudges it instead of
   sending it drifting off in zero gravity; the fixture lets go when lifting starts.
@@ -104,9 +105,9 @@ class EnvConfig:
   seed: int = 0
   # The palm-frame point (on the palm plane) that faces the object's centre at the start, or
   # "calibrate": the one of AIM_FRACTIONS x the open fingers' centroid whose closing prior holds
-  # most (`calibrated_aim`). The palm centre (the default) suits Barrett; on Allegro and Schunk SVH
-  # the closing fingers then land beside the object (closing prior 36% and 2% against 97% and 47%
-  # 5-7 cm toward the fingers, docs/BENCHMARKS.md).
+  # most (`calibrated_aim`). The palm centre (the default) suits Barrett and procedural hands; on
+  # Allegro, Shadow and Schunk SVH the closing fingers then land beside the object (closing prior
+  # 31%, 31%, 0% there against 94%, 78%, 44% 4-7 cm toward the fingers: docs/BENCHMARKS.md).
   aim: tuple[float, float, float] | str = (0.0, 0.0, 0.0)
   calibrate_envs: int = 64  # zero-action episodes per candidate aim
   # Pyramidal cones: 4.2x cheaper per step than the check's elliptic ones (Allegro, 128 envs, CPU)
