@@ -301,7 +301,7 @@ class GraspEnv(_env_base()):
     if isinstance(aim, str):
       if aim != "calibrate":
         raise TrojaxError(f"EnvConfig.aim: expected 3 numbers (m, palm frame) or 'calibrate', got {aim!r}")
-      aim = calibrated_aim(self)
+      aim, self.aim_prior = calibrated_aim(self)
     self.aim = np.asarray(aim, np.float64).ravel()
     if self.aim.shape != (3,) or not np.isfinite(self.aim).all():
       raise TrojaxError(f"EnvConfig.aim: expected 3 finite numbers (m, palm frame), got {cfg.aim!r}")
@@ -529,10 +529,11 @@ def open_centroid(hand, q) -> np.ndarray:
 _AIMS: dict = {}
 
 
-def calibrated_aim(env: GraspEnv) -> np.ndarray:
-  """The candidate aim (AIM_FRACTIONS x the open fingers' centroid) whose closing prior holds most,
-  one per hand, subset and approach settings (both grasp types share it; env.aim_prior keeps
-  the candidates' priors). Costs one compiled zero-action rollout of C x calibrate_envs episodes."""
+def calibrated_aim(env: GraspEnv) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+  """(aim (3,), (candidates (C,3), their closing priors (C,))): the candidate (AIM_FRACTIONS x the
+  open fingers' centroid) whose closing prior holds most, one per hand, subset and approach
+  settings (both grasp types share it). Costs one compiled zero-action rollout of C x
+  calibrate_envs episodes."""
   from trojax.sim.check import float32
 
   c = env.cfg
@@ -543,8 +544,7 @@ def calibrated_aim(env: GraspEnv) -> np.ndarray:
       prior = np.asarray(env.closing_prior(aims, jax.random.PRNGKey(c.seed), c.calibrate_envs))
     _AIMS[key] = (env.hand, aims, prior)
   _, aims, prior = _AIMS[key]
-  env.aim_prior = (aims, prior)
-  return aims[int(np.argmax(prior))]
+  return aims[int(np.argmax(prior))], (aims, prior)
 
 
 # --------------------------------------------------------------------------- helpers
