@@ -1,8 +1,9 @@
 """Timing jax's compile work: `with compile_events() as ev: ...` lists (event, seconds) for every
 trace, lowering and XLA compile jax records inside the block (jax.monitoring events), so a test can
-assert that a call ran a program compiled before it. `compile_seconds(ev)` sums them: eager jnp
-calls trace tiny programs of their own, while an MJX program's trace alone takes seconds (and the
-persistent cache would hide a backend compile, not the trace and lowering in front of it)."""
+assert that a call ran a program compiled before it. `compile_seconds(ev)` is the longest one:
+eager jnp calls trace and compile tiny programs of their own (under 0.1 s each, but their sum
+reached 0.65 s on a loaded 2-core CI machine), while an MJX program's trace alone takes seconds
+(and the persistent cache would hide a backend compile, not the trace and lowering in front of it)."""
 
 import contextlib
 
@@ -25,4 +26,5 @@ def compile_events():
 
 
 def compile_seconds(events) -> float:
-  return float(sum(secs for _, secs in events))
+  """The longest single trace, lowering or compile among events (0 when there is none)."""
+  return float(max((secs for _, secs in events), default=0.0))
