@@ -152,6 +152,26 @@ def test_checkpoint_files_atomic_keep_and_corruption(tmp_path):
   assert (exported / "arrays.npz").stat().st_size < 0.6 * (paths[-1] / "arrays.npz").stat().st_size
   w, w16 = params.denoiser["link_in"]["w"], small_params.denoiser["link_in"]["w"]
   assert w16.dtype == np.float32 and np.allclose(w, w16, rtol=1e-2, atol=1e-3) and not np.array_equal(w, w16)
+  # int8 export: every weight within half a step of its column's scale (float64 numpy reference),
+  # a quarter of the bytes; vectors as in bfloat16; an int8 export re-exports
+  # to the same values.
+  ship8 = checkpoint.export(paths[-1], tmp_path / "ship8", dtype="int8")
+  p8 = trojax.load_checkpoint(ship8)
+  assert (ship8 / "arrays.npz").stat().st_size < 0.3 * (paths[-1] / "arrays.npz").stat().st_size
+  for name, w in (("layers", params.denoiser["layers"]), ("link_in", params.denoiser["link_in"])):
+    for a, b in zip(jax.tree.leaves(w), jax.tree.leaves(p8.denoiser[name])):
+      a = np.asarray(a, np.float64)
+      if a.ndim < 2:
+        assert np.allclose(a, b, rtol=1e-2, atol=1e-3)
+        continue
+      step = np.abs(a).max(axis=-2, keepdims=True) / 127
+      assert b.dtype == np.float32 and np.all(np.abs(b - a) <= step / 2 * (1 + 1e-5))
+      if a.shape[-2] >= 32:  # real levels, not a collapsed column
+        assert len(np.unique(np.asarray(b)[..., 0])) > 16
+  again = trojax.load_checkpoint(checkpoint.export(ship8, tmp_path / "ship8b", dtype="int8"))
+  assert all(np.allclose(x, y, rtol=1e-6, atol=0) for x, y in zip(jax.tree.leaves(again), jax.tree.leaves(p8)))
+  with pytest.raises(trojax.TrojaxError, match="export dtype"):
+    checkpoint.export(paths[-1], tmp_path / "bad", dtype="int4")
   # Corruption: one flipped byte, a truncated manifest, a checkpoint of another model, no file.
   blob = bytearray((paths[-1] / "arrays.npz").read_bytes())
   blob[len(blob) // 2] ^= 0xFF

@@ -11,9 +11,11 @@ expected tree, and any mismatch is a TrojaxError naming the file.
 
 `load_checkpoint(path)` (re-exported as `trojax.load_checkpoint`) takes a run folder, its
 `checkpoints/` folder (the latest) or one checkpoint and returns the `Params` that
-`trojax.sample` takes. `export` writes a parameters-only checkpoint, optionally bfloat16
-(stored as uint16 bit patterns, since .npz has no bfloat16), which loads back as float32: the
-small presets' files fit to ship.
+`trojax.sample` takes. `export` writes a parameters-only checkpoint in bfloat16 (stored as uint16
+bit patterns, since .npz has no bfloat16), float32, or int8: every matrix as int8 with one float32
+scale per output column of each stacked layer (symmetric, round to nearest; `scale/<name>` beside
+it), vectors in bfloat16. All load back as float32. int8 is what lets the 10M preset ship: its 11.2M parameters
+are 22 MB in bfloat16, over the 16-MB limit, and about 11 MB in int8.
 """
 
 from __future__ import annotations
@@ -217,10 +219,44 @@ def params_from(meta: dict, arrays: dict, where, *, config: ModelConfig | None =
   checkpoint's own) must have the same parameter shapes; it may differ in static settings such
   as the matmul dtype."""
   cfg = model_config(meta, where) if config is None else config
-  f32 = {k: (v.astype(np.float32) if k.startswith("params/") and v.dtype.name == "bfloat16" else v)
-         for k, v in arrays.items()}
+  f32 = {k: _dequantized(k, v, arrays) for k, v in arrays.items() if not k.startswith(_SCALE)}
   params = unflatten(shapes(cfg), f32, str(where), prefix="params/")
   return jax.tree.map(jnp.asarray, params)
+
+
+_SCALE = "scale/"  # int8 exports: `scale/<name>` holds the float32 column scales of int8 `<name>`
+
+
+def _dequantized(name: str, a: np.ndarray, arrays: dict) -> np.ndarray:
+  if not name.startswith("params/"):
+    return a
+  if a.dtype == np.int8:
+    if _SCALE + name not in arrays:
+      raise TrojaxError(f"checkpoint: int8 array {name!r} has no {_SCALE + name!r} beside it")
+    return a.astype(np.float32) * arrays[_SCALE + name]
+  return a.astype(np.float32) if a.dtype.name == "bfloat16" else a
+
+
+def quantize_int8(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+  """(..., in, out) float matrix -> (int8 of its shape, float32 scale (..., 1, out)): per output
+  column (of each stacked layer), scale = max|w| / 127, so every weight is off by at most half a
+  scale step."""
+  w = np.asarray(w, np.float32)
+  peak = np.abs(w).max(axis=-2, keepdims=True)
+  scale = np.where(peak > 0, peak / 127.0, 1.0).astype(np.float32)
+  return np.clip(np.rint(w / scale), -127, 127).astype(np.int8), scale
+
+
+def _cast(name: str, a: np.ndarray, dtype: str) -> dict[str, np.ndarray]:
+  import ml_dtypes
+
+  if not (a.dtype.kind == "f" or a.dtype.name == "bfloat16"):
+    return {name: a}
+  if dtype == "int8" and a.ndim >= 2:
+    q, scale = quantize_int8(a)
+    return {name: q, _SCALE + name: scale}
+  cast = np.float32 if dtype == "float32" else ml_dtypes.bfloat16
+  return {name: np.asarray(a).astype(cast)}
 
 
 def load_checkpoint(path) -> Params:
@@ -231,16 +267,15 @@ def load_checkpoint(path) -> Params:
 
 
 def export(path, out, *, dtype: str = "bfloat16") -> Path:
-  """A parameters-only copy of a checkpoint (no optimiser state; cannot resume), in `dtype`.
-  -> the written checkpoint folder `out/step_N`."""
-  import ml_dtypes
-
-  if dtype not in ("bfloat16", "float32"):
-    raise TrojaxError(f"export dtype: expected 'bfloat16' or 'float32', got {dtype!r}")
+  """A parameters-only copy of a checkpoint (no optimiser state; cannot resume), in `dtype`
+  ('bfloat16', 'float32' or 'int8', module docstring). -> the written checkpoint folder `out/step_N`."""
+  if dtype not in ("bfloat16", "float32", "int8"):
+    raise TrojaxError(f"export dtype: expected 'bfloat16', 'float32' or 'int8', got {dtype!r}")
   ckpt, meta, arrays = read(path)
-  cast = ml_dtypes.bfloat16 if dtype == "bfloat16" else np.float32
-  params = {k: (v.astype(cast) if v.dtype.kind == "f" or v.dtype.name == "bfloat16" else v)
-            for k, v in arrays.items() if k.startswith("params/")}
+  params = {}
+  for k, v in arrays.items():
+    if k.startswith("params/"):
+      params.update(_cast(k, _dequantized(k, v, arrays), dtype))
   keep = ("step", "stage", "model_config", "train_config")
   return save(out, params, {**{k: meta[k] for k in keep if k in meta}, "kind": "params",
                             "exported_from": str(ckpt)}, keep=1 << 30)
