@@ -132,32 +132,3 @@ def test_workers_give_the_same_grasps_as_one_process(grasp):
       np.testing.assert_array_equal(x, y)
   with pytest.raises(trojax.TrojaxError, match="workers"):
     relax_scenes(hand, jobs, workers=0)
-
-
-def test_stage1_keeps_the_saved_grasp_where_only_the_relaxed_one_fails(grasp):
-  """`floating._or_as_saved`: a grasp whose relaxed form fails the force check but whose saved form
-  holds is kept as saved; one whose relaxed form holds is left as it is; one that fails both ways
-  stays relaxed and rejected. The verdicts come from the real C MuJoCo check on a primitive id of
-  the procedural box (the hand-built wrap holds; the same wrist 20 cm back along the approach
-  axis fails)."""
-  from trojax.data import objects
-  from trojax.data.floating import FloatingConfig, _or_as_saved
-
-  hand = grasp["hand"]
-  oid = objects.primitive_id("box", *grasp["scene"].target.mesh.extents)
-  scene = Scene.single(objects.scene_object(oid))
-  T = np.linalg.inv(grasp["scene"].T_world_object) @ grasp["T"]
-  q = grasp["q"]
-  far = T.copy()
-  far[:3, 3] -= 0.2 * (T @ np.asarray(hand.T_root_palm))[:3, 2]
-  relaxed_T, saved_T = np.stack([far, T, far]), np.stack([T, far, far])
-  Q = np.stack([q, q, q])
-  rep = reference_check_grasps(hand, scene, relaxed_T, Q, protocol="force")
-  verdicts = (np.asarray(rep.success), np.asarray(rep.displacement), np.asarray(rep.penetration_object) > 0.005)
-  assert verdicts[0].tolist() == [False, True, False]
-  T2, Q2, (held, moved, deep) = _or_as_saved(hand, (oid,), np.zeros(3, np.int64), (relaxed_T, Q),
-                                             (saved_T, Q), verdicts, FloatingConfig(), progress=False)
-  np.testing.assert_array_equal(T2, np.stack([T, T, far]))
-  np.testing.assert_array_equal(Q2, Q)
-  assert (held & ~deep).tolist() == [True, True, False]
-  assert moved[0] < 0.02 < moved[2]

@@ -52,8 +52,7 @@ class FloatingConfig:
   check_workers: int = 1
   # Relax each saved grasp for the force protocol's start (trojax.sim.relax: fingers opened to at
   # most 3 mm into the object, the wrist backed off any overlap): grasps are saved under load and
-  # checked without gravity (3.4x the grasps kept on the tiny preset). With validation, a grasp
-  # the relaxed check rejects is checked as saved too and kept so if it holds (`_or_as_saved`).
+  # checked without gravity (3.4x the grasps kept on the tiny preset).
   relax: bool = True
 
 
@@ -146,16 +145,11 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
   q = np.clip(np.asarray(ring["q"], np.float64)[filled], hand.lower, hand.upper)
   saved = np.bincount(obj, minlength=O)
   rejected = np.zeros((O, 2), np.int64)
-  T_saved, q_saved = T, q
   if cfg.relax and len(q):
     T, q = _relaxed(hand, object_ids, obj, T, q, progress=progress, workers=cfg.check_workers)
   if cfg.validate and len(q):
     held, moved, deep = _verdicts(hand, object_ids, obj, T, q, progress=progress, workers=cfg.check_workers)
     keep = held & ~deep
-    if cfg.relax and (~keep).any():
-      T, q, (held, moved, deep) = _or_as_saved(hand, object_ids, obj, (T, q), (T_saved, q_saved),
-                                               (held, moved, deep), cfg, progress=progress)
-      keep = held & ~deep
     rejected = np.stack([np.bincount(obj[~held], minlength=O), np.bincount(obj[held & deep], minlength=O)], 1)
     if progress:  # why the env's successes fail: the lead for stage 1's yield
       n_moved, n_deep = rejected.sum(0)
@@ -188,24 +182,6 @@ def _relaxed(hand, object_ids, object_index, T_object_root, q, *, progress: bool
           f"{MAX_DEPTH * 1000:.0f} mm into the object; backed {moved.sum()} wrists off it "
           f"(median {median:.1f} mm)")
   return T, q
-
-
-def _or_as_saved(hand, object_ids, obj, relaxed, saved, verdicts, cfg, *, progress: bool):
-  """Each grasp the relaxation lost, checked as it was saved; the saved one replaces it where it
-  holds. Relaxing tripled the procedural hand's kept grasps but cut Schunk SVH's from 43 to 9 of
-  114 (2026-12-17): its opened fingers close onto the object fast enough to throw it out."""
-  (T, q), (T0, q0) = (a.copy() for a in relaxed), saved
-  held, moved, deep = (a.copy() for a in verdicts)
-  redo = np.flatnonzero(~(held & ~deep))
-  h0, m0, d0 = _verdicts(hand, object_ids, obj[redo], T0[redo], q0[redo], progress=progress,
-                         workers=cfg.check_workers)
-  use = redo[h0 & ~d0]
-  T[use], q[use] = T0[use], q0[use]
-  held[redo], moved[redo], deep[redo] = h0, m0, d0
-  if progress:
-    print(f"validation as saved: {len(use)} of the {len(redo)} grasps the relaxed check rejected hold "
-          "unrelaxed and are kept so")
-  return T, q, (held, moved, deep)
 
 
 def _jobs(object_ids, object_index, T_object_root, q) -> tuple[list, list]:
