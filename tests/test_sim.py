@@ -350,3 +350,39 @@ def test_diversity_metrics():
   line = np.outer(np.linspace(0, 1, 20), np.ones(10))
   assert diversity_pca(np.tile(np.eye(4), (20, 1, 1)), line) == pytest.approx(1.0)
   assert np.isnan(diversity_std(T[:1], q[:1]))
+
+
+def _mimic_lag(name: str, mimic_damping: bool) -> float:
+  """Largest |q_mimic - (offset + multiplier x q_source)| (rad) over the force protocol's first
+  0.25 s of closing, the hand alone (object 1 m away), in C MuJoCo from the generated MJCF."""
+  from trojax.hand.model import joint_values
+  from trojax.sim.build import SimOptions
+
+  hand, desc = trojax.load_hand(name), load_description(name)[0]
+  far = np.eye(4)
+  far[:3, 3] = [1.0, 0.0, 0.0]
+  sim = build_sim(hand, desc, Scene.single(box((0.04, 0.04, 0.04)), far), "force",
+                  SimOptions(mimic_damping=mimic_damping))
+  m, d = sim.model, mujoco.MjData(sim.model)
+  q = (np.asarray(hand.lower) + np.asarray(hand.upper)) / 2
+  start, target = protocol_targets(hand, q, closing_signs(hand))
+  d.qpos[sim.hand_qpos] = np.asarray(joint_values(hand, start))[sim.hand_links]
+  d.ctrl[:hand.num_joints] = target
+  eqs = [e for e in range(m.neq) if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT]
+  assert eqs, f"{name} has no mimic joint"
+  a1, a2 = (np.array([m.jnt_qposadr[getattr(m, f"eq_obj{k}id")[e]] for e in eqs]) for k in (1, 2))
+  c0, c1 = np.array([m.eq_data[e][0] for e in eqs]), np.array([m.eq_data[e][1] for e in eqs])
+  lag = 0.0
+  for _ in range(int(0.25 / m.opt.timestep)):
+    mujoco.mj_step(m, d)
+    lag = max(lag, float(np.abs(d.qpos[a1] - (c0 + c1 * d.qpos[a2])).max()))
+  return lag
+
+
+@pytest.mark.parametrize("name", ["procedural:1", "schunk_svh"])
+def test_mimic_joints_keep_up_with_their_sources_while_closing(name):
+  """With the drive's damping on mimic joints, every mimic joint stays within 0.1 rad of its
+  equality while the fingers close (seen: 0.054 on both). Without it the mimic joints run ahead
+  of their sources, whose damping MuJoCo applies implicitly after solving the equality (seen:
+  0.21 and 0.26 rad): the case that threw free objects out of Schunk SVH's grasps."""
+  assert _mimic_lag(name, True) < 0.1 < 0.15 < _mimic_lag(name, False)

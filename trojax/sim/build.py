@@ -51,6 +51,11 @@ Decisions (numbers in `SimOptions`):
   link inertia. kp = 5 grips with about 0.5-1 N m at the protocol's 15% overshoot (10-40 N at
   the fingertips), real servo-hand torques, against the 0.5 x mass N (~0.02-0.5 N) the force
   phase pulls with. Prismatic joints: the same per (5 cm)^2 (kp 2000 N/m).
+  Mimic joints carry the same kv as joint damping. MuJoCo solves the equality's force before
+  it applies the implicit damping, so an undamped mimic joint takes the full pull of its
+  damped source and runs ahead of it: on Schunk SVH the mimicked distal links reached 8-27
+  rad/s within 10 ms while their sources moved at 1.5, and knocked the free object away
+  (2026-12-17: 9 of 114 saved stage-1 grasps held the force check; with the damping 74).
 * Wrist. force protocol: the root is welded to the world (no joint): "hand base fixed", exact.
   clutter protocol: three world-axis slide joints under the root (orientation held rigidly, as
   a stiff arm would), position actuators kp = M omega^2, kv = 2 M omega with omega = 100 rad/s
@@ -103,6 +108,7 @@ class SimOptions:
   solimp: tuple[float, ...] = (0.95, 0.99, 0.001, 0.5, 2.0)
   kp: float = 5.0  # finger position gain, N m/rad
   drive_time: float = 0.2  # s: finger damping kv = kp x drive_time (Isaac's 200 / 1000)
+  mimic_damping: bool = True  # mimic joints carry their source's kv as joint damping (module docstring)
   armature: float = 1e-4  # finger joint armature, kg m^2
   prismatic_scale: float = 0.05  # m: prismatic gains = revolute ones / scale^2
   hand_density: float = 1000.0  # kg/m^3
@@ -343,6 +349,8 @@ def _joint_xml(hand: HandModel, i: int, name: str, actuated: bool, opt: SimOptio
   if actuated:
     k = hand.joint_names.index(name)
     rng = f' limited="true" range="{_f(hand.lower[k], hand.upper[k])}"'
+  elif opt.mimic_damping:
+    rng = f' damping="{_f(opt.kp * scale * opt.drive_time)}"'
   return (f'<joint name="{name}" type="{kind}" pos="{_f(*anchor)}" axis="{_f(*axis)}" '
           f'armature="{_f(opt.armature * scale)}"{rng}/>')
 
