@@ -127,9 +127,10 @@ def test_per_environment_object_matches_a_natively_sized_model(env, fns):
     dists = [dd.contact[i].dist for i in range(dd.ncon)]
     if dists and min(dists) < -1e-4:
       compared += 1
-      # MJX's and C MuJoCo's box and capsule collision routines differ by a few tenths of a mm;
-      # a wrong size (the placeholder is 2 cm, the objects 2.5-3.5 cm) would be off by mm.
-      assert abs(min(dists) - mjx_min) < 6e-4, (e, min(dists), mjx_min)
+      # MJX's and C MuJoCo's box and capsule collision routines differ by a few tenths of a mm
+      # (seen up to 0.61 mm since the mimic joints are damped and the fingers land elsewhere);
+      # a wrong size (the placeholder is 2 cm, the objects 2.5-3.5 cm) would be off by 5 mm or more.
+      assert abs(min(dists) - mjx_min) < 1e-3, (e, min(dists), mjx_min)
     np.testing.assert_allclose(np.asarray(m_env.body_mass)[env._obj_body], env.table["mass"][o], rtol=1e-6)
   assert compared >= 3  # enough closed hands actually pressed on their objects
 
