@@ -51,11 +51,15 @@ Decisions (numbers in `SimOptions`):
   link inertia. kp = 5 grips with about 0.5-1 N m at the protocol's 15% overshoot (10-40 N at
   the fingertips), real servo-hand torques, against the 0.5 x mass N (~0.02-0.5 N) the force
   phase pulls with. Prismatic joints: the same per (5 cm)^2 (kp 2000 N/m).
-  Mimic joints carry the same kv as joint damping. MuJoCo solves the equality's force before
-  it applies the implicit damping, so an undamped mimic joint takes the full pull of its
-  damped source and runs ahead of it: on Schunk SVH the mimicked distal links reached 8-27
-  rad/s within 10 ms while their sources moved at 1.5, and knocked the free object away
-  (2026-12-17: 9 of 114 saved stage-1 grasps held the force check; with the damping 74).
+  Mimic joints are damped too. MuJoCo solves the equality's force before it applies the
+  implicit damping, so an undamped mimic joint takes the full pull of its damped source and
+  runs ahead of it: on Schunk SVH the mimicked distal links reached 8-27 rad/s within 10 ms
+  while their sources moved at 1.5, and knocked the free object away (2026-12-17: 9 of 114
+  saved stage-1 grasps held the force check; with the damping 74). The source's kv is split:
+  source and mimics each get kv / (1 + sum of the mimics' squared multipliers), so the coupled
+  coordinate keeps the total damping kv and its 0.2 s lag (the same kv on every mimic on top
+  of the source's slowed SVH's closing: its zero-action closing prior fell from 53% to 12%;
+  split, it is 34% against 44% undamped, and 68 of the 114 saved grasps are kept, not 1).
 * Wrist. force protocol: the root is welded to the world (no joint): "hand base fixed", exact.
   clutter protocol: three world-axis slide joints under the root (orientation held rigidly, as
   a stiff arm would), position actuators kp = M omega^2, kv = 2 M omega with omega = 100 rad/s
@@ -108,7 +112,7 @@ class SimOptions:
   solimp: tuple[float, ...] = (0.95, 0.99, 0.001, 0.5, 2.0)
   kp: float = 5.0  # finger position gain, N m/rad
   drive_time: float = 0.2  # s: finger damping kv = kp x drive_time (Isaac's 200 / 1000)
-  mimic_damping: bool = True  # mimic joints carry their source's kv as joint damping (module docstring)
+  mimic_damping: bool = True  # mimic joints share their source's kv as joint damping (module docstring)
   armature: float = 1e-4  # finger joint armature, kg m^2
   prismatic_scale: float = 0.05  # m: prismatic gains = revolute ones / scale^2
   hand_density: float = 1000.0  # kg/m^3
@@ -297,6 +301,7 @@ def _hand_xml(x: _Xml, hand: HandModel, desc: HandDescription, opt: SimOptions, 
   actuated = {n: k for k, n in enumerate(hand.joint_names)}
   children = {i: [c for c in kept if hand.parent[c] == i] for i in kept}
   gc = ' gravcomp="1"' if gravcomp else ""
+  share = _damping_shares(hand, kept, jname, opt)
 
   def body(i: int, depth: int) -> str:
     pad = "  " * depth
@@ -308,7 +313,9 @@ def _hand_xml(x: _Xml, hand: HandModel, desc: HandDescription, opt: SimOptions, 
       T_body = hand.origin[i] @ hand.post[i]
       lines.append(f'{pad}<body name="link{i}" {_pose_attr(T_body)}{gc}>')
     if hand.kind[i] != FIXED:
-      lines.append(pad + "  " + _joint_xml(hand, i, jname[i], jname[i] in actuated, opt))
+      src = hand.joint_names[hand.source[i]]
+      lines.append(pad + "  " + _joint_xml(hand, i, jname[i], jname[i] in actuated, opt,
+                                           damping=opt.kp * opt.drive_time / share[src] * opt.mimic_damping))
     geoms = desc.geometry.get(link, ())
     if opt.hand_geometry == "fit":
       geoms = tuple(fit_primitive(g) if g.kind == "mesh" else g for g in geoms)
@@ -336,11 +343,26 @@ def _hand_xml(x: _Xml, hand: HandModel, desc: HandDescription, opt: SimOptions, 
     i = next(i for i in kept if jname.get(i) == n)
     scale = 1.0 / opt.prismatic_scale ** 2 if hand.kind[i] == PRISMATIC else 1.0
     kp = opt.kp * scale
-    x.actuators.append(f'<position name="act_{k}" joint="{n}" kp="{_f(kp)}" kv="{_f(kp * opt.drive_time)}"/>')
+    x.actuators.append(f'<position name="act_{k}" joint="{n}" kp="{_f(kp)}" '
+                       f'kv="{_f(kp * opt.drive_time / share[n])}"/>')
   return body(0, 2)
 
 
-def _joint_xml(hand: HandModel, i: int, name: str, actuated: bool, opt: SimOptions) -> str:
+def _damping_shares(hand: HandModel, kept, jname, opt: SimOptions) -> dict[str, float]:
+  """Per actuated joint, 1 + the sum of its mimic joints' squared multipliers (1 without mimic
+  damping): its kv is divided by this and every mimic joint gets the same damping, so the
+  coupled coordinate keeps the drive's total damping kv (its 0.2 s lag) and each joint of the
+  chain is damped alike (module docstring)."""
+  share = {n: 1.0 for n in hand.joint_names}
+  if opt.mimic_damping:
+    for i in kept[1:]:
+      if hand.kind[i] != FIXED and jname[i] not in share:
+        share[hand.joint_names[hand.source[i]]] += float(hand.multiplier[i]) ** 2
+  return share
+
+
+def _joint_xml(hand: HandModel, i: int, name: str, actuated: bool, opt: SimOptions,
+               damping: float = 0.0) -> str:
   R_p, t_p = hand.post[i][:3, :3], hand.post[i][:3, 3]
   anchor, axis = -R_p.T @ t_p, R_p.T @ hand.axis[i]
   kind = "slide" if hand.kind[i] == PRISMATIC else "hinge"
@@ -349,8 +371,8 @@ def _joint_xml(hand: HandModel, i: int, name: str, actuated: bool, opt: SimOptio
   if actuated:
     k = hand.joint_names.index(name)
     rng = f' limited="true" range="{_f(hand.lower[k], hand.upper[k])}"'
-  elif opt.mimic_damping:
-    rng = f' damping="{_f(opt.kp * scale * opt.drive_time)}"'
+  elif damping > 0:
+    rng = f' damping="{_f(damping * scale)}"'
   return (f'<joint name="{name}" type="{kind}" pos="{_f(*anchor)}" axis="{_f(*axis)}" '
           f'armature="{_f(opt.armature * scale)}"{rng}/>')
 
