@@ -34,8 +34,8 @@ from trojax.sim.build import SimOptions, build_sim
 from trojax.sim.closing import opened, protocol_targets
 
 # Up to 30%: at 15% 68 of the 74 Schunk SVH grasps that held were still 5-12 mm into the object
-# (kept 6 of 114); at 30% 57 of 114 held and all of them were kept (2026-12-17). Smaller first,
-# so a grasp that fits at 15% is relaxed as before.
+# (kept 6 of 114); at 30% every one that held was kept, 57 of 114 (68 with 5995197's mimic
+# damping; 2026-12-17). Smaller first, so a grasp that fits at 15% is relaxed as before.
 OPENINGS = (0.0, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2, 0.25, 0.3)
 MAX_DEPTH = 0.003  # m: under the clutter protocol's 5 mm, with room for the reclosing squeeze
 MARGIN = 5e-4  # m past the deepest overlap (backing off alone held 135 of 237 on the tiny preset; 1 mm: 126)

@@ -14,8 +14,8 @@ expected tree, and any mismatch is a TrojaxError naming the file.
 `trojax.sample` takes. `export` writes a parameters-only checkpoint in bfloat16 (stored as uint16
 bit patterns, since .npz has no bfloat16), float32, or int8: every matrix as int8 with one float32
 scale per output column of each stacked layer (symmetric, round to nearest; `scale/<name>` beside
-it), vectors in bfloat16. All load back as float32. int8 is what lets the 10M preset ship: its 11.2M parameters
-are 22 MB in bfloat16, over the 16-MB limit, and about 11 MB in int8.
+it), vectors in bfloat16. All load back as float32. int8 is what lets the 10M preset ship: its
+11.2M parameters are 22 MB in bfloat16, over the 16-MB limit, and 11.5 MB in int8.
 """
 
 from __future__ import annotations
