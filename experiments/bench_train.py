@@ -63,7 +63,7 @@ def main(argv=None) -> int:
   p.add_argument("--eval-scenes", type=int, default=2)
   p.add_argument("--eval-grasps", type=int, default=16)
   p.add_argument("--export", help="write the last checkpoint's parameters into this folder")
-  p.add_argument("--export-dtype", default="int8", choices=("int8", "bfloat16", "float32"))
+  p.add_argument("--export-dtype", default="int8", choices=checkpoint.EXPORT_DTYPES)
   p.add_argument("--progress", action="store_true", help="progress bars (off: log lines only)")
   a = p.parse_args(argv)
   out = Path(a.out)

@@ -313,9 +313,10 @@ def _hand_xml(x: _Xml, hand: HandModel, desc: HandDescription, opt: SimOptions, 
       T_body = hand.origin[i] @ hand.post[i]
       lines.append(f'{pad}<body name="link{i}" {_pose_attr(T_body)}{gc}>')
     if hand.kind[i] != FIXED:
-      src = hand.joint_names[hand.source[i]]
-      lines.append(pad + "  " + _joint_xml(hand, i, jname[i], jname[i] in actuated, opt,
-                                           damping=opt.kp * opt.drive_time / share[src] * opt.mimic_damping))
+      is_actuated = jname[i] in actuated
+      damping = 0.0 if is_actuated or not opt.mimic_damping else \
+          opt.kp * opt.drive_time / share[hand.joint_names[hand.source[i]]]
+      lines.append(pad + "  " + _joint_xml(hand, i, jname[i], is_actuated, opt, damping=damping))
     geoms = desc.geometry.get(link, ())
     if opt.hand_geometry == "fit":
       geoms = tuple(fit_primitive(g) if g.kind == "mesh" else g for g in geoms)
@@ -367,14 +368,14 @@ def _joint_xml(hand: HandModel, i: int, name: str, actuated: bool, opt: SimOptio
   anchor, axis = -R_p.T @ t_p, R_p.T @ hand.axis[i]
   kind = "slide" if hand.kind[i] == PRISMATIC else "hinge"
   scale = 1.0 / opt.prismatic_scale ** 2 if kind == "slide" else 1.0
-  rng = ""
+  attrs = ""
   if actuated:
     k = hand.joint_names.index(name)
-    rng = f' limited="true" range="{_f(hand.lower[k], hand.upper[k])}"'
+    attrs = f' limited="true" range="{_f(hand.lower[k], hand.upper[k])}"'
   elif damping > 0:
-    rng = f' damping="{_f(damping * scale)}"'
+    attrs = f' damping="{_f(damping * scale)}"'
   return (f'<joint name="{name}" type="{kind}" pos="{_f(*anchor)}" axis="{_f(*axis)}" '
-          f'armature="{_f(opt.armature * scale)}"{rng}/>')
+          f'armature="{_f(opt.armature * scale)}"{attrs}/>')
 
 
 def arm_capsule(hand: HandModel, desc: HandDescription, opt: SimOptions = SimOptions()):

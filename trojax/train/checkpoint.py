@@ -219,20 +219,21 @@ def params_from(meta: dict, arrays: dict, where, *, config: ModelConfig | None =
   checkpoint's own) must have the same parameter shapes; it may differ in static settings such
   as the matmul dtype."""
   cfg = model_config(meta, where) if config is None else config
-  f32 = {k: _dequantized(k, v, arrays) for k, v in arrays.items() if not k.startswith(_SCALE)}
+  f32 = {k: _dequantized(k, v, arrays, where) for k, v in arrays.items() if not k.startswith(_SCALE)}
   params = unflatten(shapes(cfg), f32, str(where), prefix="params/")
   return jax.tree.map(jnp.asarray, params)
 
 
 _SCALE = "scale/"  # int8 exports: `scale/<name>` holds the float32 column scales of int8 `<name>`
+EXPORT_DTYPES = ("bfloat16", "float32", "int8")
 
 
-def _dequantized(name: str, a: np.ndarray, arrays: dict) -> np.ndarray:
+def _dequantized(name: str, a: np.ndarray, arrays: dict, where) -> np.ndarray:
   if not name.startswith("params/"):
     return a
   if a.dtype == np.int8:
     if _SCALE + name not in arrays:
-      raise TrojaxError(f"checkpoint: int8 array {name!r} has no {_SCALE + name!r} beside it")
+      raise TrojaxError(f"checkpoint {where}: int8 array {name!r} has no {_SCALE + name!r} beside it")
     return a.astype(np.float32) * arrays[_SCALE + name]
   return a.astype(np.float32) if a.dtype.name == "bfloat16" else a
 
@@ -269,13 +270,13 @@ def load_checkpoint(path) -> Params:
 def export(path, out, *, dtype: str = "bfloat16") -> Path:
   """A parameters-only copy of a checkpoint (no optimiser state; cannot resume), in `dtype`
   ('bfloat16', 'float32' or 'int8', module docstring). -> the written checkpoint folder `out/step_N`."""
-  if dtype not in ("bfloat16", "float32", "int8"):
-    raise TrojaxError(f"export dtype: expected 'bfloat16', 'float32' or 'int8', got {dtype!r}")
+  if dtype not in EXPORT_DTYPES:
+    raise TrojaxError(f"export dtype: expected one of {EXPORT_DTYPES}, got {dtype!r}")
   ckpt, meta, arrays = read(path)
   params = {}
   for k, v in arrays.items():
     if k.startswith("params/"):
-      params.update(_cast(k, _dequantized(k, v, arrays), dtype))
+      params.update(_cast(k, _dequantized(k, v, arrays, ckpt), dtype))
   keep = ("step", "stage", "model_config", "train_config")
   return save(out, params, {**{k: meta[k] for k in keep if k in meta}, "kind": "params",
                             "exported_from": str(ckpt)}, keep=1 << 30)
