@@ -80,7 +80,7 @@ def clutter_success(items, samples) -> float:
 
 
 def drift(ref: list, other: list) -> tuple[float, float, float]:
-  """-> (median, max link-position change in mm over graph links, median max |dq| in rad)."""
+  """-> (median and max link-position change in mm over graph links, median of each grasp's largest joint change in rad)."""
   dp, dq = [], []
   for a, b in zip(ref, other):
     m = np.asarray(a.target_mask)
@@ -134,7 +134,7 @@ def main(argv=None) -> None:
       print(rows[-1], flush=True)
   n = len(held)
   text = benchlib.table(["export", "bytes", "held-out loss", "link moved mm (median)", "link moved mm (max)",
-                         "max |dq| rad (median)", "IK error mm (median)", "clutter success (C MuJoCo)"], rows)
+                         "largest joint change rad (median)", "IK error mm (median)", "clutter success (C MuJoCo)"], rows)
   benchlib.record(f"Export dtypes against float32 ({benchlib.device_name()})", text +
                   f"\n\nCheckpoint step {meta['step']} ({meta['model_config'].get('denoiser', {}).get('dim', '?')}-wide "
                   f"denoiser); held-out loss over {args.batches} batches of {args.batch} from {n} held-out "
