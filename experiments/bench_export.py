@@ -80,7 +80,8 @@ def clutter_success(items, samples) -> float:
 
 
 def drift(ref: list, other: list) -> tuple[float, float, float]:
-  """-> (median and max link-position change in mm over graph links, median of each grasp's largest joint change in rad)."""
+  """-> (median and max link-position change over graph links in mm, median over grasps of the
+  largest joint change in rad)."""
   dp, dq = [], []
   for a, b in zip(ref, other):
     m = np.asarray(a.target_mask)
