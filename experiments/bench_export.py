@@ -47,12 +47,17 @@ def _held_out(meta: dict, data_dir: str | None):
   return cfg, held
 
 
-def held_out_loss(params, batches: list[dict], seed: int) -> float:
-  """Mean diffusion loss over the batches, noise keys fixed by (seed, batch index)."""
+@jax.jit
+def _loss(params, batch, key):
   from trojax.train.step import diffusion_loss
 
-  fn = jax.jit(lambda p, b, k: diffusion_loss(p.denoiser, p, b, k)[0])
-  return float(np.mean([fn(params, b, jax.random.key(seed + i)) for i, b in enumerate(batches)]))
+  return diffusion_loss(params.denoiser, params, batch, key)[0]
+
+
+def held_out_loss(params, batches: list[dict], seed: int) -> float:
+  """Mean diffusion loss over the batches, noise keys fixed by (seed, batch index); one compile
+  for every export (same shapes)."""
+  return float(np.mean([_loss(params, b, jax.random.key(seed + i)) for i, b in enumerate(batches)]))
 
 
 def sampled(params, items, grasps: int, key) -> list:

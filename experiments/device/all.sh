@@ -18,5 +18,5 @@ TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 exper
 echo "bench_train rc $?"; date
 cp /tmp/run/diffusion/log.jsonl $OUT/train_log.jsonl; tar cf $OUT/export_int8.tar -C /tmp/run export; cat $OUT/bench_train.md; tr '\r' '\n' < $OUT/train.log | tail -4
 # What the int8 export costs against float32 on held-out data (issue 7), on the trained checkpoint.
-TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 10 -s INT ${EXPORT_S:-60} python3 experiments/bench_export.py --checkpoint /tmp/run/diffusion --scenes 4 --grasps 16 >> $OUT/train.log 2>&1
+TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 10 -s INT ${EXPORT_S:-60} python3 experiments/bench_export.py --checkpoint /tmp/run/diffusion --scenes 2 --grasps 16 >> $OUT/train.log 2>&1
 echo "bench_export rc $?"; tail -12 $OUT/bench_train.md
