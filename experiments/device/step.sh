@@ -6,7 +6,8 @@
 # baseline of the same machine. Then the same sizes again with XLA's fusion autotuner off (the
 # flag that openxla users found behind minutes-long GPU compiles of large fusions), if this
 # jaxlib knows the flag, to see whether the compile or the step changes with it.
-STEP_S=${STEP_S:-150} BATCHES=${BATCHES:-48 256 1024} PRESETS=${PRESETS:-10M}
+# Defaults fit the 10-minute command limit at worst (4 processes x STEP_S).
+STEP_S=${STEP_S:-140} BATCHES=${BATCHES:-48 256} PRESETS=${PRESETS:-10M}
 . experiments/device/env.sh
 nvidia-smi -L; date
 run_sizes() {  # $1: tag for the output files; XLA_FLAGS as exported by the caller
