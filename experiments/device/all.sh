@@ -2,8 +2,9 @@
 # Expects the Python 3.12 wheels trojax needs beyond the image's jax under .whl/ and the
 # library hands' cached assets under .gpucache/assets/ (TROJAX_CACHE), both carried (ignored).
 # One call: GPU data (4 workers, one per hand) -> its shards back -> 10M training on them with MJX evaluation.
-# DATA_S / TRAIN_S: seconds each part may take (defaults fill the 10-min command limit; pass less
-# when the session has less device time left). Each part keeps ~85 s for start-up and its record.
+# DATA_S / TRAIN_S / EXPORT_S: seconds each part may take (defaults fill the 10-min command limit;
+# pass less when the session has less device time left). Data and training each keep ~85 s for
+# start-up and their record; EXPORT_S is bench_export's (three exports, loss, sampling, C check).
 # TYPES: grasp types (power,precision; stage 1 takes ~100 s a type before any stage 2 starts).
 DATA_S=${DATA_S:-285} TRAIN_S=${TRAIN_S:-235} TYPES=${TYPES:-power,precision}
 # The data parent process only watches its 4 workers: it must not preallocate the GPU they share.
