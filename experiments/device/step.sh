@@ -6,8 +6,8 @@
 # baseline of the same machine. Then the same sizes again with XLA's fusion autotuner off (the
 # flag that openxla users found behind minutes-long GPU compiles of large fusions), if this
 # jaxlib knows the flag, to see whether the compile or the step changes with it.
-# Defaults fit the 10-minute command limit at worst (4 processes x STEP_S).
-STEP_S=${STEP_S:-140} BATCHES=${BATCHES:-48 256} PRESETS=${PRESETS:-10M}
+# Defaults fit the 10-minute command limit at worst (4 processes x STEP_S). SECOND=0 skips the second pass.
+STEP_S=${STEP_S:-140} BATCHES=${BATCHES:-48 256} PRESETS=${PRESETS:-10M} SECOND=${SECOND:-1}
 . experiments/device/env.sh
 nvidia-smi -L; date
 run_sizes() {  # $1: tag for the output files; XLA_FLAGS as exported by the caller
@@ -19,6 +19,7 @@ run_sizes() {  # $1: tag for the output files; XLA_FLAGS as exported by the call
   cat $OUT/step_$1.md 2>/dev/null | grep "^|"
 }
 run_sizes default
+[ "$SECOND" = 1 ] || exit 0
 FLAG=--xla_gpu_experimental_enable_fusion_autotuner=false
 if XLA_FLAGS=$FLAG timeout 60 python3 -c "import jax.numpy as j; print(j.ones(2).sum())" > /dev/null 2>&1; then
   export XLA_FLAGS=$FLAG; run_sizes no_fusion_autotuner
