@@ -27,7 +27,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
 
-DTYPES = ("float32", "bfloat16", "int8")
 
 
 def _held_out(meta: dict, data_dir: str | None):
@@ -100,6 +99,7 @@ def drift(ref: list, other: list) -> tuple[float, float, float]:
 def main(argv=None) -> None:
   import trojax
   from trojax.train import checkpoint
+  from trojax.train.evaluate import first_scenes
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--checkpoint", required=True, help="a training run's stage folder, its checkpoints/ or one checkpoint")
@@ -113,21 +113,18 @@ def main(argv=None) -> None:
     if getattr(args, name) < 1:
       raise SystemExit(f"--{name}: must be >= 1, got {getattr(args, name)}")
 
-  ckpt, meta, _ = checkpoint.read(args.checkpoint)
-  cfg, held = _held_out(meta, args.data)
-  stream = held.batches(global_batch=args.batch, seed=cfg.data.seed)
-  batches = [stream.next_batch() for _ in range(args.batches)]
-  scenes: dict[int, object] = {}
-  for i in range(len(held)):
-    if len(scenes) < args.scenes:
-      scenes.setdefault(held[i].scene_id, held[i])
-  items = [(a.scene(), a.hand_model()) for a in scenes.values()]
-  key = jax.random.key(cfg.seed + 2)
-
+  # float32 first: the reference the others are compared with.
+  dtypes = ("float32",) + tuple(d for d in checkpoint.EXPORT_DTYPES if d != "float32")
   rows, ref = [], None
   with tempfile.TemporaryDirectory(prefix="trojax-export-") as tmp:
-    for dtype in DTYPES:
-      out = checkpoint.export(ckpt, Path(tmp) / dtype, dtype=dtype)
+    exports = {d: checkpoint.export(args.checkpoint, Path(tmp) / d, dtype=d) for d in dtypes}
+    _, meta, _ = checkpoint.read(exports["float32"])  # the export keeps the run's configs and step
+    cfg, held = _held_out(meta, args.data)
+    stream = held.batches(global_batch=args.batch, seed=cfg.data.seed)
+    batches = [stream.next_batch() for _ in range(args.batches)]
+    items = [(a.scene(), a.hand_model()) for a in first_scenes(held, args.scenes)]
+    key = jax.random.key(cfg.seed + 2)
+    for dtype, out in exports.items():
       size = sum(f.stat().st_size for f in out.iterdir())
       params = trojax.load_checkpoint(out)
       loss = held_out_loss(params, batches, cfg.seed)

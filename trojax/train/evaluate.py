@@ -102,6 +102,16 @@ def _eval_sim():
   return SimOptions(obstacle_geometry="box", max_geom_pairs=32)
 
 
+def first_scenes(held, n: int) -> list:
+  """The first annotation of each of the first `n` distinct scenes of a dataset view."""
+  scenes: dict[int, object] = {}
+  for i in range(len(held)):
+    if len(scenes) == n:
+      break
+    scenes.setdefault(held[i].scene_id, held[i])
+  return list(scenes.values())
+
+
 class MJXEvaluator:
   """Held-out objects of the dataset (`data.dir`): sample grasps, retarget, check in MJX.
 
@@ -128,12 +138,8 @@ class MJXEvaluator:
     if len(held) == 0:
       raise TrojaxError(f"eval.kind=mjx: no held-out annotations in {cfg.data.dir}; set data.held_out "
                         f"or data.held_out_fraction")
-    scenes: dict[int, object] = {}
-    for i in range(len(held)):
-      if len(scenes) < cfg.eval.scenes:
-        scenes.setdefault(held[i].scene_id, held[i])
     self.grasps, self.ik_seeds = cfg.eval.grasps, cfg.eval.ik_seeds
-    self.items = [(a.scene(), a.hand_model(), a.target_id) for a in scenes.values()]
+    self.items = [(a.scene(), a.hand_model(), a.target_id) for a in first_scenes(held, cfg.eval.scenes)]
     self.references = [held[i] for i in range(min(len(held), cfg.eval.scenes * cfg.eval.grasps))]
     self.data_reference, self.data_success_rate = cfg.eval.data_reference, None
     self.key = jax.random.key(cfg.seed + 2)
