@@ -28,7 +28,6 @@ sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
 
 
-
 def _held_out(meta: dict, data_dir: str | None):
   """The run's own held-out view of its dataset -> (TrainConfig, held-out Dataset)."""
   from trojax.errors import TrojaxError
