@@ -208,3 +208,20 @@ def test_ppo_learns_point_mass_far_beyond_random():
   assert a.shape == (3, 2) and float(jnp.max(jnp.abs(a))) <= 1.0
   with pytest.raises(TrojaxError, match="key is required"):
     ppo.act(state, jnp.zeros((6,), jnp.float32))
+
+
+def test_on_lowered_runs_once_before_the_first_iteration_and_changes_nothing():
+  """ppo.train(on_lowered=...) compiles the lowered iteration itself: the same states and metrics
+  as the plain jitted path, iteration after iteration (a type change in the state between
+  iterations would make the compiled program refuse the second call)."""
+  env = PointMass(episode_length=20)
+  events = []
+  plain, hist_a = ppo.train(env, SMALL, iterations=3, key=jax.random.key(5), progress=False)
+  gated, hist_b = ppo.train(env, SMALL, iterations=3, key=jax.random.key(5), progress=False,
+                            on_lowered=lambda: events.append("lowered"),
+                            callback=lambda i, m: events.append(i) and False)
+  assert events == ["lowered", 1, 2, 3]
+  for a, b in zip(jax.tree.leaves(plain.params), jax.tree.leaves(gated.params)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  for ma, mb in zip(hist_a, hist_b):
+    assert ma["loss"] == mb["loss"] and ma["reward_mean"] == mb["reward_mean"]

@@ -112,8 +112,9 @@ def _hook(reward_cfg):
 
 
 def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = FloatingConfig(), *,
-                    env_config=None, progress: bool = True) -> FloatingGrasps:
-  """Train the policy for (hand, object subset, grasp type) and collect its successful grasps."""
+                    env_config=None, progress: bool = True, on_lowered=None) -> FloatingGrasps:
+  """Train the policy for (hand, object subset, grasp type) and collect its successful grasps.
+  on_lowered: ppo.train's, called once PPO's iteration is traced, before XLA compiles it."""
   from trojax.sim.check import float32
   from trojax.sim.grasp_env import EnvConfig, GraspEnv
 
@@ -136,7 +137,8 @@ def floating_grasps(hand, object_ids, grasp_type: str, cfg: FloatingConfig = Flo
     hook0 = (rewards.bank_init(env._feature_size), _ring_init(hand.num_joints, cfg.save_capacity),
              jnp.zeros((), jnp.int32))
     state, history = ppo.train(env, cfg.ppo, iterations=cfg.iterations, key=k_train,
-                               reward_hook=_hook(env_cfg.rewards), hook_init=hook0, progress=progress)
+                               reward_hook=_hook(env_cfg.rewards), hook_init=hook0, progress=progress,
+                               on_lowered=on_lowered)
     ring = jax.device_get(state.hook[1])
   filled = np.asarray(ring["filled"])
   O = env.num_objects

@@ -106,9 +106,10 @@ def _floating_path(out: Path, hand: str, grasp_type: str, k: int) -> Path:
 
 
 def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...], *, progress=True,
-           check_workers: int = 1) -> dict:
+           check_workers: int = 1, on_lowered=None) -> dict:
   """Floating grasps for every (type, subset) of one hand, cached on disk -> {type: [arrays]}.
-  check_workers: processes for the force check of the saved grasps (the same grasps with any)."""
+  check_workers: processes for the force check of the saved grasps (the same grasps with any).
+  on_lowered: called once each policy's PPO iteration is traced, before XLA compiles it."""
   from trojax.data.floating import FloatingConfig, floating_grasps
   from trojax.hand.library import load_hand
   from trojax.sim.grasp_env import EnvConfig
@@ -126,7 +127,8 @@ def stage1(cfg: GenerateConfig, out: Path, hand_name: str, ids: tuple[str, ...],
                             validate=cfg.validate, check_workers=check_workers)
         if progress:
           print(f"stage 1: {hand_name} {t} grasps on {len(sub)} objects, {cfg.iterations} PPO iterations")
-        g = floating_grasps(hand, sub, t, fc, env_config=EnvConfig(aim=cfg.aim), progress=progress)
+        g = floating_grasps(hand, sub, t, fc, env_config=EnvConfig(aim=cfg.aim), progress=progress,
+                            on_lowered=on_lowered)
         steps = np.array([-1 if s is None else s for s in g.steps_to_half], np.int64)
         curve = np.array([[h["episode_return"], float(np.sum(h["terminal_sum/success"])), h["episodes"]]
                           for h in g.history], np.float64)
@@ -256,20 +258,24 @@ def _settle_bodies(cfg: GenerateConfig) -> int:
   return cfg.num_obstacles if cfg.num_obstacles is not None else NUM_OBSTACLES[1]
 
 
-def _warm_settles(cfg: GenerateConfig, ids: tuple[str, ...], kinds: tuple[str, ...] = KINDS) -> None:
+def _warm_settles(cfg: GenerateConfig, ids: tuple[str, ...], kinds: tuple[str, ...] = KINDS,
+                  gate: threading.Event | None = None) -> None:
   """Compile the MJX settle programs that stages 2-3 share across units, while stage 1 runs
   (its PPO compile keeps one core busy for ~100 s on a CPU and leaves the other idle): the
   tabletop drop of the first object of each primitive kind (sizes are data, but MuJoCo's derived
   body flags can still split a kind: box:0.08,0.05,0.05 compiles apart from box:0.05,0.06,0.07;
   mesh objects compile one each and are left to their units) and the clutter settle of each
   environment kind (box geometry: one program per kind for `_settle_bodies` bodies).
-  A failure here is left to the unit that hits it again, which reports it."""
+  A failure here is left to the unit that hits it again, which reports it. The thread waits for
+  `gate` (set once stage 1's PPO is traced): both traces hold the GIL, XLA's compiles do not."""
   from trojax.data.objects import object_set, parse, scene_object
   from trojax.data.tabletop import DROP_OPTIONS
   from trojax.scene.clutter import ClutterOptions
   from trojax.scene.scene import EnvSpec
   from trojax.sim.settle import settler
 
+  if gate is not None:
+    gate.wait()
   try:
     first = {}
     for oid in ids:
@@ -334,17 +340,23 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   # Hand-major: a hand's policies train when its first unit runs, so a run cut short leaves
   # whole hands done (and stage 1 of a finished hand is never redone: its files are kept).
   per_hand, t_stage1 = {}, [0.0]
+  # The settle warm-up starts once the first policy is traced, or once stage 1 of the first hand
+  # ends without tracing one (its files were there).
+  gate = threading.Event()
 
   def floating(h):
     if h not in per_hand:
       ts = time.perf_counter()
       try:
-        per_hand[h] = _per_object(stage1(cfg, out, h, ids, progress=progress, check_workers=check_workers), ids)
+        per_hand[h] = _per_object(stage1(cfg, out, h, ids, progress=progress, check_workers=check_workers,
+                                         on_lowered=gate.set), ids)
       finally:  # an interrupted stage 1 still counts as stage 1
         t_stage1[0] += time.perf_counter() - ts
+        gate.set()
     return per_hand[h]
 
-  warm = threading.Thread(target=_warm_settles, args=(cfg, ids), name="trojax-settle-warm", daemon=True)
+  warm = threading.Thread(target=_warm_settles, args=(cfg, ids, KINDS, gate), name="trojax-settle-warm",
+                          daemon=True)
   warm.start()
 
   def unit(h, oid, name):
@@ -360,6 +372,7 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   try:
     run_units(out, units, progress=progress)
   finally:
+    gate.set()  # a run that ends before any stage 1 must not leave the warm-up waiting
     # No manifest: the run failed before its first unit was recorded (in stage 1, say); a summary
     # would have nothing to say and reading it here would hide that run's own error.
     if (out / MANIFEST).exists():

@@ -469,13 +469,18 @@ def _to_host(metrics) -> dict:
 
 
 def train(env, cfg: PPOConfig, *, iterations: int, key, reward_hook: Callable | None = None,
-          hook_init=None, progress: bool = True, callback: Callable | None = None):
+          hook_init=None, progress: bool = True, callback: Callable | None = None,
+          on_lowered: Callable[[], None] | None = None):
   """Runs `iterations` PPO iterations -> (PPOState, history: one host-side metrics dict each).
 
   Each dict holds make_iteration's metrics as floats / numpy arrays plus env_steps (so far) and
   wall_s (since the start, compile included). callback(iteration, metrics), with iteration the
-  1-based count, may return True to stop early. The progress bar shows the latest finite episode
-  return and env steps per second of the last iteration."""
+  1-based count, may return True to stop early. on_lowered() is called once the iteration is traced
+  and lowered, before XLA compiles it: tracing holds the GIL and XLA's compile does not, so a
+  thread that traces programs of its own (generate's settle warm-up) waits for it instead of
+  slowing this trace down (on two cores that contention cost stage 1 about a minute). The
+  progress bar shows the latest finite episode return and env steps per second of the last
+  iteration."""
   if not isinstance(iterations, int) or iterations < 0:
     raise TrojaxError(f"iterations={iterations!r}: must be a non-negative int")
   from tqdm.auto import tqdm
@@ -486,6 +491,11 @@ def train(env, cfg: PPOConfig, *, iterations: int, key, reward_hook: Callable | 
   history, last_return = [], math.nan
   t_start = time.perf_counter()
   with tqdm(total=iterations, disable=not progress, unit="it", dynamic_ncols=True) as bar:
+    if on_lowered is not None:
+      lowered = step_fn.lower(state)
+      on_lowered()
+      # The compiled program itself: the state keeps its types from one iteration to the next.
+      step_fn = lowered.compile()
     for i in range(1, iterations + 1):
       t0 = time.perf_counter()
       state, m = step_fn(state)
