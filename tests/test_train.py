@@ -229,6 +229,18 @@ def test_time_limit_stops_with_a_checkpoint_and_resumes_exactly(uninterrupted, t
     small(time_limit_s=-1.0)
 
 
+def test_a_stop_rule_ends_the_call_like_the_time_limit_and_resumes_exactly(uninterrupted, tmp_path):
+  """The main job's rule (past its deadline and the evaluator compiled): asked after every step,
+  it stops the call with a checkpoint of that step; a resume continues bit for bit."""
+  asked = []
+  cut = train(small(steps=4), tmp_path, stop=lambda: asked.append(1) or len(asked) == 2)
+  assert cut.step == 2 and cut.losses == uninterrupted.losses[:2] and cut.checkpoint.name == "step_000000002"
+  assert "stop rule: stopped at step 2 of 4" in (tmp_path / "log.jsonl").read_text()
+  rest = train(small(steps=4), tmp_path, resume=True)
+  assert rest.step == 4 and rest.losses == uninterrupted.losses[2:]
+  assert leaves_equal(rest.params, uninterrupted.params)
+
+
 def test_an_evaluation_that_spends_the_budget_ends_the_call_there(tmp_path, monkeypatch):
   """The clock stands still while training and jumps 100 s in the evaluation at step 2: the run
   stops at step 2 with a checkpoint and one evaluation, not one step and a second evaluation later."""

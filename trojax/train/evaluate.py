@@ -165,6 +165,10 @@ class MJXEvaluator:
     except Exception as e:  # the evaluation itself compiles again and raises what is wrong
       self.warm_error = e
 
+  def ready(self) -> bool:
+    """True once nothing is left compiling in the warm-up thread (or none was started)."""
+    return self._warming is None or not self._warming.is_alive()
+
   def _join(self) -> None:
     if self._warming is not None:
       self._warming.join()

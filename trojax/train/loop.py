@@ -167,14 +167,15 @@ def _note_start(run: _Run, cfg, state, start: int, meta) -> None:
                      "untrained (random tokens); run --stage vqvae first and pass its checkpoint")
 
 
-def _steps(run: _Run, feed, state, start: int):
+def _steps(run: _Run, feed, state, start: int, stop=None):
   """The step loop; metrics are read one step late, except where a checkpoint or an
   evaluation needs the state of that very step. -> the final state."""
   cfg, mesh = run.cfg, run.mesh
   step_fn = step_lib.compiled(cfg.stage, cfg.adamw(), mesh)
   rows = cfg.batch_per_device * shard.local_devices(mesh)
   pending, t0 = None, time.monotonic()
-  over = lambda: cfg.time_limit_s > 0 and time.monotonic() - t0 > cfg.time_limit_s
+  timed_out = lambda: cfg.time_limit_s > 0 and time.monotonic() - t0 > cfg.time_limit_s
+  over = lambda: timed_out() or (stop is not None and bool(stop()))
   for s in range(start, cfg.steps):
     batch = feed.next_batch()
     data.check_batch(batch, rows)
@@ -200,22 +201,25 @@ def _steps(run: _Run, feed, state, start: int):
         if not ckpt_due:
           run.save(state, s, feed.position())
     if out_of_time:
-      run.logger.event("note", step=s + 1, message=f"time limit of {cfg.time_limit_s:g} s reached: "
-                       f"stopped at step {s + 1} of {cfg.steps}; --resume continues")
+      why = f"time limit of {cfg.time_limit_s:g} s reached" if timed_out() else "the caller's stop rule"
+      run.logger.event("note", step=s + 1, message=f"{why}: stopped at step {s + 1} of {cfg.steps}; "
+                       "--resume continues")
       break
   if pending is not None:
     run.record(*pending)
   return state
 
 
-def train(cfg, out, *, resume=False, source=None, evaluator=None, devices=None) -> TrainResult:
+def train(cfg, out, *, resume=False, source=None, evaluator=None, devices=None, stop=None) -> TrainResult:
   """Runs `cfg` into folder `out`; `resume` is True (the latest checkpoint in out) or a path.
   `source` replaces the configured batch source, `evaluator` the configured evaluation hook,
-  `devices` the mesh's devices (default: all)."""
+  `devices` the mesh's devices (default: all). `stop()`, checked after every step, ends the call
+  as time_limit_s does (checkpoint, evaluation if configured); single-host runs only."""
   shard.initialize_distributed()
-  if cfg.time_limit_s > 0 and jax.process_count() > 1:
+  if (cfg.time_limit_s > 0 or stop is not None) and jax.process_count() > 1:
     # Each host's clock would stop it at a different step and leave the others in a collective.
-    raise TrojaxError("time_limit_s: single-host runs only; set --steps for a multi-host run")
+    raise TrojaxError("time_limit_s (or a stop rule): single-host runs only; set --steps for a "
+                      "multi-host run")
   out = Path(out)
   out.mkdir(parents=True, exist_ok=True)
   mesh = shard.make_mesh(devices)
@@ -232,7 +236,7 @@ def train(cfg, out, *, resume=False, source=None, evaluator=None, devices=None) 
   if run.lead and hasattr(run.evaluator, "start_warm"):  # its compiles overlap the first steps
     run.evaluator.start_warm(evaluate._local(state.params))
   try:
-    state = _steps(run, feed, state, start)
+    state = _steps(run, feed, state, start, stop)
   finally:
     run.logger.close()
     if isinstance(feed, data.Prefetch):

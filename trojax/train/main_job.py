@@ -8,7 +8,7 @@ End to end on a CPU in minutes, every stage real and small:
   4. grasps sampled (trojax.sample + IK) in a held-out scene of a held-out object (HELD_OUT, never
      trained on), checked in MJX with the clutter protocol; success rate and diversity printed.
 A tiny run shows the pipeline working end to end and how fast each stage is on this machine; its
-success rate is whatever 300 steps on about ten grasps give (typically zero). What a
+success rate is whatever up to 300 steps on about ten grasps give (typically zero). What a
 GPU run is for: the gpu data preset and the 10M model (README).
 """
 
@@ -27,6 +27,13 @@ from trojax.train.log import jsonable
 HELD_OUT = ("sphere:0.038",)
 VQ_STEPS = 100
 DM_STEPS = 300
+# The job's wall-clock aim (the issue: at most 10 minutes on a fresh CPU machine) and what the
+# evaluation's check takes once compiled (64 s on 2 cores, 2026-12-17). The denoiser trains up to
+# DM_STEPS steps, and stops early once the job has used BUDGET_S - EVAL_S and the evaluation's
+# compile is done: until then the evaluation could not start anyway. The same machine has run the
+# same code 1.8x slower on one day, and there the budget costs the denoiser steps, not the limit.
+BUDGET_S = 570.0
+EVAL_S = 75.0
 
 
 def _compilation_cache() -> None:
@@ -68,6 +75,7 @@ def run(out, *, progress: bool = True) -> dict:
   out = Path(out)
   times = {}
   t0 = time.perf_counter()
+  deadline = t0 + BUDGET_S - EVAL_S
   print(f"[1/4] dataset: the data pipeline's tiny preset -> {out / 'data'}")
   summary = generate(PRESETS["tiny"], out / "data", progress=progress)
   _print_summary(summary)
@@ -89,18 +97,23 @@ def run(out, *, progress: bool = True) -> dict:
   vq = train(vq_cfg, out / "vqvae", resume=(out / "vqvae" / "checkpoints").exists())
   times["vqvae_s"] = time.perf_counter() - t0
   t0 = time.perf_counter()
-  print(f"[3/4] denoiser, {DM_STEPS} steps, VQ-VAE frozen -> {out / 'diffusion'}")
+  print(f"[3/4] denoiser, up to {DM_STEPS} steps (fewer where the job would pass {BUDGET_S / 60:.1f} "
+        f"min), VQ-VAE frozen -> {out / 'diffusion'}")
   dm_cfg = dataclasses.replace(base, stage="diffusion", steps=DM_STEPS, data=data, eval=no_eval,
                                init=str(vq.checkpoint))
-  dm = train(dm_cfg, out / "diffusion", resume=(out / "diffusion" / "checkpoints").exists())
+  stop = lambda: time.perf_counter() > deadline and evaluator.ready()
+  dm = train(dm_cfg, out / "diffusion", resume=(out / "diffusion" / "checkpoints").exists(), stop=stop)
   times["diffusion_s"] = time.perf_counter() - t0
+  if dm.step < DM_STEPS:
+    print(f"denoiser stopped at step {dm.step} of {DM_STEPS} to stay within {BUDGET_S / 60:.1f} min; "
+          f"running the same command again continues it")
   t0 = time.perf_counter()
   print(f"[4/4] sampling {ev_cfg.eval.grasps} grasps in a held-out scene ({', '.join(HELD_OUT)}), "
         "MJX clutter check")
   metrics = evaluator(dm.params, dm.step)
   times["eval_s"] = time.perf_counter() - t0
   result = {"annotations": summary["annotations"], "eval": metrics, "time_s": times,
-            "checkpoint": str(dm.checkpoint)}
+            "denoiser_steps": dm.step, "checkpoint": str(dm.checkpoint)}
   # Strict JSON: a NaN diversity (no scene with two successes) is written as null.
   (out / "main_job.json").write_text(json.dumps(jsonable(result), indent=1))
   print("\n" + summary_line(metrics, times))
