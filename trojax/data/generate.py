@@ -32,6 +32,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -311,11 +312,13 @@ class OutOfTime(TrojaxError):
 
 
 def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float | None = None,
-             check_workers: int = 1) -> dict:
+             check_workers: int = 1, warm: Callable[[], None] | None = None) -> dict:
   """Run the pipeline into `out` (resuming what is there) -> the summary dict.
 
   budget_s: start no unit after this many seconds; then raise OutOfTime (finished units kept,
-  the summary of what is done in DIR/summary.json)."""
+  the summary of what is done in DIR/summary.json). warm(): more to compile in the thread that
+  compiles the settle programs during stage 1, after them (the main job's sampler); what it
+  raises is dropped, and left to whoever runs the same program for real."""
   from trojax.data.objects import object_set
   from trojax.data.shards import MANIFEST, read_manifest, run_units
   from trojax.data.workers import GROUPS
@@ -355,15 +358,22 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
         gate.set()
     return per_hand[h]
 
-  warm = threading.Thread(target=_warm_settles, args=(cfg, ids, KINDS, gate), name="trojax-settle-warm",
-                          daemon=True)
-  warm.start()
+  def warm_all():
+    _warm_settles(cfg, ids, KINDS, gate)
+    if warm is not None:
+      try:
+        warm()
+      except Exception:  # noqa: BLE001
+        pass
+
+  warming = threading.Thread(target=warm_all, name="trojax-settle-warm", daemon=True)
+  warming.start()
 
   def unit(h, oid, name):
     if budget_s is not None and time.perf_counter() - t0 > budget_s:
       raise OutOfTime(f"time budget of {budget_s:.0f} s reached before unit {name}")
     grasps = floating(h)[oid]
-    warm.join()
+    warming.join()
     return _unit(cfg, h, oid, grasps, name)
 
   units = [(f"{h}/{oid}", lambda h=h, oid=oid: unit(h, oid, f"{h}/{oid}")) for h in cfg.hands for oid in ids]

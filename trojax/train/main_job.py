@@ -49,6 +49,32 @@ def _compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
 
 
+def _sampler_warm(ev_cfg):
+  """-> a function that compiles the evaluation's sampler (trojax.sample + IK for the tiny data's
+  hand, untrained parameters of the model's shapes) on a stand-in scene: the program depends on
+  shapes only, so the data stage's warm-up thread can compile it before the held-out scene exists
+  and the evaluation's own warm-up (MJXEvaluator.start_warm) finds it compiled."""
+  def warm():
+    import trojax
+    from trojax.data.generate import PRESETS
+    from trojax.data.objects import scene_object
+    from trojax.data.schema import hand_model
+    from trojax.model import init
+    from trojax.scene.scene import Scene
+
+    import jax
+    import numpy as np
+
+    (hand_name,) = PRESETS["tiny"].hands
+    T = np.eye(4)
+    T[2, 3] = 0.05
+    scene = Scene.make(scene_object(HELD_OUT[0]), T, env="table")
+    params = init(ev_cfg.model_config(), key=jax.random.key(0))
+    trojax.sample(params, scene, hand_model(hand_name), num_grasps=ev_cfg.eval.grasps,
+                  num_seeds=ev_cfg.eval.ik_seeds, key=jax.random.key(0))
+  return warm
+
+
 def summary_line(metrics: dict, times: dict) -> str:
   """The main job's closing line: success rate, diversity, why grasps failed, stage times."""
   div = metrics["diversity"]
@@ -76,19 +102,20 @@ def run(out, *, progress: bool = True) -> dict:
   times = {}
   t0 = time.perf_counter()
   deadline = t0 + BUDGET_S - EVAL_S
-  print(f"[1/4] dataset: the data pipeline's tiny preset -> {out / 'data'}")
-  summary = generate(PRESETS["tiny"], out / "data", progress=progress)
-  _print_summary(summary)
-  times["data_s"] = time.perf_counter() - t0
   base = config_lib.preset("tiny")
   data = dataclasses.replace(base.data, dir=str(out / "data"), held_out=HELD_OUT)
   no_eval = dataclasses.replace(base.eval, every=0)
   # One scene of 16 grasps, not two of 8: on a CPU about 105 s of a scene's check is MJX's
   # compile, one per scene (docs/BENCHMARKS.md, 2026-12-17), and the grasps cost ~4 s each. The
-  # evaluator compiles it (and the sampler, for untrained params of the same shapes) in a thread
-  # while the two models train, so the compile overlaps training instead of following it.
+  # evaluator compiles it in a thread while the two models train, so the compile overlaps
+  # training instead of following it; the sampler, which needs no scene, compiles earlier still,
+  # in the data stage's warm-up thread during stage 1.
   ev_cfg = dataclasses.replace(base, stage="diffusion", data=data,
                                eval=dataclasses.replace(base.eval, kind="mjx", scenes=1, grasps=16))
+  print(f"[1/4] dataset: the data pipeline's tiny preset -> {out / 'data'}")
+  summary = generate(PRESETS["tiny"], out / "data", progress=progress, warm=_sampler_warm(ev_cfg))
+  _print_summary(summary)
+  times["data_s"] = time.perf_counter() - t0
   evaluator = MJXEvaluator(ev_cfg)
   evaluator.start_warm(init(ev_cfg.model_config(), key=jax.random.key(0)))
   t0 = time.perf_counter()
