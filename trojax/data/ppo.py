@@ -478,7 +478,7 @@ def train(env, cfg: PPOConfig, *, iterations: int, key, reward_hook: Callable | 
   1-based count, may return True to stop early. on_lowered() is called once the iteration is traced
   and lowered, before XLA compiles it: tracing holds the GIL and XLA's compile does not, so a
   thread that traces programs of its own (generate's settle warm-up) waits for it instead of
-  slowing this trace down (on two cores that contention cost stage 1 about a minute). The
+  slowing this trace down (on two cores it made the tiny preset's stage 1 25-40 s longer). The
   progress bar shows the latest finite episode return and env steps per second of the last
   iteration."""
   if not isinstance(iterations, int) or iterations < 0:
