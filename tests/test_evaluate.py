@@ -63,3 +63,28 @@ def test_mjx_evaluator_reports_the_datas_own_success_rate(tmp_path):
   fails = sum(v for k, v in out.items() if k.startswith("fail_"))
   assert fails + round(4 * out["success_rate"]) <= 4  # reasons only for grasps that were checked
   assert np.isnan(out["diversity"]) or out["diversity"] >= 0
+
+
+def test_main_jobs_sampler_warm_up_compiles_what_the_evaluation_samples(tmp_path):
+  """trojax.train.main_job compiles the evaluation's sampler in the data stage, on a stand-in
+  scene (its held-out object on a bare table), before the held-out scene exists: sampling the real
+  held-out scene afterwards must trace and compile nothing of the sampler's size."""
+  from compiles import compile_events, compile_seconds
+  from trojax.train.main_job import _sampler_warm
+
+  g = box_grasp(HAND)
+  rows = [_row(g, g["T_root"], g["q"], g["object_id"], 1), _row(g, g["T_root"], g["q"], objects.TINY[0], 2)]
+  trojax.data.write_shard(tmp_path / "a.npz", schema.pack_rows(rows))
+  base = config_lib.preset("tiny")
+  cfg = dataclasses.replace(
+      base, data=dataclasses.replace(base.data, dir=str(tmp_path), held_out=(g["object_id"],)),
+      eval=dataclasses.replace(base.eval, kind="mjx", scenes=1, grasps=3, ik_seeds=2))
+  _sampler_warm(cfg)()
+  evaluator = make(cfg)
+  [(scene, hand, _)] = evaluator.items
+  params = trojax.model.init(cfg.model_config(), key=jax.random.key(1))
+  with compile_events() as events:
+    grasps = trojax.sample(params, scene, hand, num_grasps=3, num_seeds=2, key=evaluator.key)
+    jax.block_until_ready(grasps.q)
+  assert compile_seconds(events) < 0.5, events
+  assert grasps.q.shape == (3, hand.num_joints)
