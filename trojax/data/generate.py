@@ -343,8 +343,8 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
   # Hand-major: a hand's policies train when its first unit runs, so a run cut short leaves
   # whole hands done (and stage 1 of a finished hand is never redone: its files are kept).
   per_hand, t_stage1 = {}, [0.0]
-  # The settle warm-up starts once the first policy is traced, or once stage 1 of the first hand
-  # ends without tracing one (its files were there).
+  # The settle warm-up starts once the first policy is traced, or when the first unit needs it
+  # and stage 1 traced nothing (its files were there).
   gate = threading.Event()
 
   def floating(h):
@@ -355,7 +355,6 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
                                          on_lowered=gate.set), ids)
       finally:  # an interrupted stage 1 still counts as stage 1
         t_stage1[0] += time.perf_counter() - ts
-        gate.set()
     return per_hand[h]
 
   def warm_all():
@@ -373,6 +372,7 @@ def generate(cfg: GenerateConfig, out, *, progress: bool = True, budget_s: float
     if budget_s is not None and time.perf_counter() - t0 > budget_s:
       raise OutOfTime(f"time budget of {budget_s:.0f} s reached before unit {name}")
     grasps = floating(h)[oid]
+    gate.set()
     warming.join()
     return _unit(cfg, h, oid, grasps, name)
 

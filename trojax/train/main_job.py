@@ -30,8 +30,8 @@ DM_STEPS = 300
 # The job's wall-clock aim (the issue: at most 10 minutes on a fresh CPU machine) and what the
 # evaluation's check takes once compiled (64 s on 2 cores, 2026-12-17). The denoiser trains up to
 # DM_STEPS steps, and stops early once the job has used BUDGET_S - EVAL_S and the evaluation's
-# compile is done: until then the evaluation could not start anyway. The same machine has run the
-# same code 1.8x slower on one day, and there the budget costs the denoiser steps, not the limit.
+# compile is done: until then the evaluation could not start anyway. Where the data stage and
+# that compile alone take longer (this machine at its slowest), the job still passes BUDGET_S.
 BUDGET_S = 570.0
 EVAL_S = 75.0
 
