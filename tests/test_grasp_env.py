@@ -1,6 +1,7 @@
 """Stage 1: reward terms (eqs. 1-2), the diversity bank, the MJX grasping env and a short PPO run."""
 
 import copy
+import re
 
 import jax
 import jax.numpy as jnp
@@ -64,6 +65,33 @@ def test_diversity_bank_scores_novelty_and_rings():
   kept = {tuple(map(float, r)) for r, ok in zip(np.asarray(bank["features"]), np.asarray(bank["filled"])) if ok}
   assert kept == {tuple(map(float, rows[i])) for i in (0, 2, 3, 5)}
   assert int(bank["cursor"]) == 1
+
+
+def test_touch_fraction_counts_distinct_fingers_within_the_threshold():
+  cfg = rewards.RewardConfig(touch_eps=0.005, touch_fingers=3)
+  chain = jnp.array([0, 0, 1, 1, 2, 3])
+  frac = lambda d: float(rewards.touch_fraction(cfg, jnp.asarray(d), chain, 4))
+  assert frac([0.1] * 6) == 0.0
+  assert frac([0.001, 0.002, 0.1, 0.1, 0.1, 0.1]) == pytest.approx(1 / 3)  # two links, one finger
+  assert frac([0.1, 0.004, 0.005, 0.1, 0.1, 0.1]) == pytest.approx(2 / 3)  # eps is inclusive
+  assert frac([0.0] * 6) == 1.0  # four fingers count as three
+  two = rewards.RewardConfig(touch_fingers=3)  # a two-finger hand can earn the whole term
+  assert float(rewards.touch_fraction(two, jnp.zeros(3), jnp.array([0, 1, 1]), 2)) == 1.0
+
+
+@pytest.mark.parametrize("name", ["procedural:1", "barrett"])
+def test_finger_chains_follow_the_link_names(name):
+  """Every finger-link group is one finger: its links share the name prefix of the finger."""
+  from trojax.sim.grasp_env import finger_chains
+
+  hand = load_hand(name)
+  links = np.arange(1, hand.num_links)
+  chain, n = finger_chains(hand, links)
+  prefix = lambda i: re.match(r"\D*\d+", hand.link_names[i]).group()  # f1_p2 -> f1, finger_2_med_link -> finger_2
+  groups = {int(c): {prefix(i) for i in links[chain == c]} for c in np.unique(chain)}
+  assert n == 3 and len(groups) == 3
+  assert all(len(g) == 1 for g in groups.values()), groups
+  assert len(set.union(*groups.values())) == 3
 
 
 # --------------------------------------------------------------------------- the environment

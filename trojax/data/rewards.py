@@ -16,6 +16,12 @@ Default weights (`RewardConfig`): w_q = -0.01 per step (a posture prior, not a g
 is worth 1), w_s = 5 (success dominates), w_p = 0.5 with tau_p = 2 cm (the palm within 2 cm of
 the object costs up to 0.5 per step, so a precision policy learns to keep it off).
 
+Touch (trojax's addition to eq. 1, `touch_fraction`): on a successful episode's last step,
+w_touch x min(n, touch_fingers) / touch_fingers, where n is the number of distinct fingers (the
+chains below the palm's first moving joints) with a link within touch_eps of the object in the
+saved grasp. On Schunk SVH most stage-1 grasps that the force check rejects are two-finger
+pinches that reclosing squeezes out (docs/BENCHMARKS.md); this term pays for a third finger.
+
 Diversity (`diversity_bonus`): a ring memory bank of the last BANK features of successful
 grasps (per policy); a new success earns w_div x clip(nearest bank distance / div_scale, 0, 1)
 (w_div = 1, div_scale = 0.5 in feature units), so repeating a stored grasp earns nothing extra.
@@ -44,6 +50,9 @@ class RewardConfig:
   tau_p: float = 0.02  # m
   w_div: float = 1.0
   div_scale: float = 0.5
+  w_touch: float = 0.0
+  touch_eps: float = 0.005  # m
+  touch_fingers: int = 3
 
 
 def power_reward(cfg: RewardConfig, q_norm, q_prior_norm, dbar_prev, dbar, timeout, success):
@@ -63,6 +72,16 @@ def grasp_reward(cfg: RewardConfig, precision: bool, q_norm, q_prior_norm, dbar_
   """r_power, or r_precision when `precision` (a Python bool: one policy per grasp type)."""
   r = power_reward(cfg, q_norm, q_prior_norm, dbar_prev, dbar, timeout, success)
   return r - palm_penalty(cfg, dbar_palm) if precision else r
+
+
+def touch_fraction(cfg: RewardConfig, finger_dist, chain_of_row, num_chains: int):
+  """(F,) finger-link distances (m), (F,) chain index per link -> min(n, touch_fingers) /
+  touch_fingers for the n chains with a link within touch_eps."""
+  near = (finger_dist <= cfg.touch_eps).astype(finger_dist.dtype)
+  touching = jax.ops.segment_max(near, chain_of_row, num_segments=num_chains) > 0.5
+  n = jnp.sum(touching.astype(finger_dist.dtype))
+  k = max(1, min(cfg.touch_fingers, num_chains))
+  return jnp.minimum(n, k) / k
 
 
 def mean_nearest(points, cloud):

@@ -274,6 +274,7 @@ class GraspEnv(_env_base()):
     self._finger_rows = np.flatnonzero(links != 0)
     if self._finger_rows.size == 0:
       raise TrojaxError(f"hand {hand.name!r}: no finger link has collision geometry")
+    self._chain_of_row, self._num_chains = finger_chains(hand, links[self._finger_rows])
     signs = closing_signs(hand)
     lo, hi = np.asarray(hand.lower), np.asarray(hand.upper)
     open_limit = np.where(signs > 0, lo, hi)
@@ -375,7 +376,7 @@ class GraspEnv(_env_base()):
     info = dict(t=jnp.zeros((), jnp.int32), object=o, target=target, dbar=quant["dbar"], up=up, push=push,
                 ref=jnp.zeros(3), rise_ref=jnp.zeros(3), lift_base=jnp.zeros(3),
                 feature=jnp.zeros(self._feature_size), T_object_root=jnp.eye(4),
-                q_grasp=jnp.asarray(self._q_open, jnp.float32), rng=k_next)
+                q_grasp=jnp.asarray(self._q_open, jnp.float32), touch=jnp.zeros(()), rng=k_next)
     obs = self._obs(d, o, info, quant)
     zero = jnp.zeros(())
     metrics = self._metrics(o, zero, zero, zero, zero)
@@ -420,7 +421,8 @@ class GraspEnv(_env_base()):
     saved = lambda new, old: jnp.where(save_now, new, old)
     info.update(ref=sel(quant["obj_in_root"], info["ref"]), rise_ref=sel(T_world_obj[:3, 3], info["rise_ref"]),
                 lift_base=sel(wrist[:3], info["lift_base"]), T_object_root=saved(T_object_root, info["T_object_root"]),
-                q_grasp=saved(q_now, info["q_grasp"]), feature=saved(feat, info["feature"]))
+                q_grasp=saved(q_now, info["q_grasp"]), feature=saved(feat, info["feature"]),
+                touch=saved(self._touch(quant), info["touch"]))
     done = info["t"] >= GRASP_STEPS + LIFT_STEPS
     slip = jnp.linalg.norm(quant["obj_in_root"] - info["ref"])
     rise = jnp.dot(T_world_obj[:3, 3] - info["rise_ref"], info["up"])
@@ -429,6 +431,7 @@ class GraspEnv(_env_base()):
     r = rewards.grasp_reward(self.cfg.rewards, self.cfg.grasp_type == "precision", self._q_norm(q_now),
                              self._q_norm(jnp.asarray(self._q_prior, jnp.float32)), info["dbar"], quant["dbar"],
                              quant["dbar_palm"], done, success)
+    r = r + self.cfg.rewards.w_touch * success.astype(r.dtype) * info["touch"]
     r = jnp.where(finite, r, 0.0)
     info["dbar"] = quant["dbar"]
     obs = self._obs(d, o, info, quant)
@@ -463,6 +466,10 @@ class GraspEnv(_env_base()):
   def _q_norm(self, q):
     lo, hi = jnp.asarray(self._lo, q.dtype), jnp.asarray(self._hi, q.dtype)
     return 2.0 * (q - lo) / jnp.maximum(hi - lo, 1e-6) - 1.0
+
+  def _touch(self, quant):
+    return rewards.touch_fraction(self.cfg.rewards, quant["fingers"], jnp.asarray(self._chain_of_row),
+                                  self._num_chains)
 
   def _quantities(self, d, o):
     tab = self._tables()
@@ -500,6 +507,25 @@ class GraspEnv(_env_base()):
 
 
 # --------------------------------------------------------------------------- the approach aim
+
+
+def finger_chains(hand, links) -> tuple[np.ndarray, int]:
+  """(F,) finger link indices -> (F,) finger index per link, number of fingers. A finger is the
+  subtree below one of the first moving joints under the root: links fixed to the palm, or
+  below it by fixed joints only, form one more group of their own."""
+  from trojax.hand.model import FIXED
+
+  def chain(i):
+    top = -1
+    while i > 0:
+      if hand.kind[i] != FIXED:
+        top = i
+      i = hand.parent[i]
+    return top
+
+  tops = [chain(int(i)) for i in links]
+  names = sorted(set(tops))
+  return np.array([names.index(t) for t in tops], np.int32), len(names)
 
 
 def aimed(T_object_root, aim, T_root_palm):
