@@ -186,6 +186,15 @@ def test_open_hand_drops_the_object_and_a_closing_hand_can_hold_it(env, fns):
   assert held.sum() >= 3
   assert (np.asarray(outs["close"].metrics["slip"])[held] <= 0.02).all()
   assert (np.asarray(outs["close"].metrics["rise"])[held] >= 0.02).all()
+  # A hand that holds the object touches it; the last step pays w_s plus the touch term on a
+  # success and neither otherwise, beside the posture prior (|w_q| x at most 2 sqrt(J)) and no
+  # progress term (eq. 1 drops it at the timeout).
+  cfg = env.cfg.rewards
+  touch, r = np.asarray(outs["close"].info["touch"]), np.asarray(outs["close"].reward)
+  assert (touch[held] > 0).all()
+  posture = abs(cfg.w_q) * 2 * np.sqrt(env.hand.num_joints) + 1e-5
+  assert np.abs(r[held] - cfg.w_s - cfg.w_touch * touch[held]).max() <= posture
+  assert np.abs(r[~held]).max() <= posture
 
 
 def test_an_aim_puts_that_palm_point_where_the_palm_centre_faced_the_object(env):
