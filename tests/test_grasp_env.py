@@ -99,9 +99,11 @@ def test_finger_chains_follow_the_link_names(name):
 
 @pytest.fixture(scope="module")
 def env():
-  from trojax.sim.grasp_env import GraspEnv
+  from trojax.sim.grasp_env import EnvConfig, GraspEnv
 
-  return GraspEnv(load_hand(HAND), (BOX, "sphere:0.032", "capsule:0.025,0.035"))
+  # The touch term (off by default) on, so that the episode test below sees it in the reward.
+  cfg = EnvConfig(rewards=rewards.RewardConfig(w_touch=2.0))
+  return GraspEnv(load_hand(HAND), (BOX, "sphere:0.032", "capsule:0.025,0.035"), cfg)
 
 
 N = 48  # one batch size for every test below: reset and step compile once for the module

@@ -14,16 +14,17 @@ of an episode whose grasp held through lifting and perturbation.
 Default weights (`RewardConfig`): w_q = -0.01 per step (a posture prior, not a goal: over an
 18-step episode about -0.6 for a fully closed hand), w_d = 20 per metre (closing 5 cm of mean distance
 is worth 1), w_s = 5 (success dominates), w_p = 0.5 with tau_p = 2 cm (the palm within 2 cm of
-the object costs up to 0.5 per step, so a precision policy learns to keep it off), w_touch = 2
-with touch_eps = 5 mm and touch_fingers = 3 (three fingers on the object add 40% to a success).
+the object costs up to 0.5 per step, so a precision policy learns to keep it off), w_touch = 0
+(the touch term below is off; touch_eps = 5 mm, touch_fingers = 3 when it is on).
 
 Touch (trojax's addition to eq. 1, `touch_fraction`): on a successful episode's last step,
 w_touch x min(n, touch_fingers) / touch_fingers, where n is the number of distinct fingers (the
 chains below the palm's first moving joints) with a link within touch_eps of the object in the
 saved grasp. On Schunk SVH most stage-1 grasps that the force check rejects are two-finger
 pinches that reclosing squeezes out (docs/BENCHMARKS.md); this term pays for a third finger.
-With it, the grasps that held the force check rose from 300 to 337 on Schunk SVH, 56 to 68 on
-procedural:1 and 151 to 154 on Allegro (tiny objects, 6 iterations; docs/BENCHMARKS.md).
+It is off by default: at w_touch = 2 the grasps that held the force check rose from 300 to 337
+on Schunk SVH with PPO seed 1 but fell from 70 to 44 with seed 2 (tiny objects, 6 iterations;
+docs/BENCHMARKS.md), so its effect is within the spread between seeds.
 
 Diversity (`diversity_bonus`): a ring memory bank of the last BANK features of successful
 grasps (per policy); a new success earns w_div x clip(nearest bank distance / div_scale, 0, 1)
@@ -53,7 +54,7 @@ class RewardConfig:
   tau_p: float = 0.02  # m
   w_div: float = 1.0
   div_scale: float = 0.5
-  w_touch: float = 2.0
+  w_touch: float = 0.0
   touch_eps: float = 0.005  # m
   touch_fingers: int = 3
 
