@@ -511,11 +511,13 @@ class GraspEnv(_env_base()):
 
 def finger_chains(hand, links) -> tuple[np.ndarray, int]:
   """(F,) finger link indices -> (F,) finger index per link, number of fingers. A finger is the
-  subtree below one of the first moving joints under the root: links fixed to the palm, or
-  below it by fixed joints only, form one more group of their own."""
+  subtree below one of the first moving joints under the root; links fixed to the palm, or
+  below it by fixed joints only, form one more group of their own. (trojax.hand.features'
+  `_chain_base`, the root's child, would join Schunk SVH's fixed palm part virtual_k to the
+  middle finger hanging from it.)"""
   from trojax.hand.model import FIXED
 
-  def chain(i):
+  def top_moving(i):
     top = -1
     while i > 0:
       if hand.kind[i] != FIXED:
@@ -523,9 +525,8 @@ def finger_chains(hand, links) -> tuple[np.ndarray, int]:
       i = hand.parent[i]
     return top
 
-  tops = [chain(int(i)) for i in links]
-  names = sorted(set(tops))
-  return np.array([names.index(t) for t in tops], np.int32), len(names)
+  tops, chain = np.unique([top_moving(int(i)) for i in links], return_inverse=True)
+  return chain.astype(np.int32), len(tops)
 
 
 def aimed(T_object_root, aim, T_root_palm):
