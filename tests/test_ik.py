@@ -182,3 +182,19 @@ def test_bad_inputs_raise():
     ik.retarget(hand, good, jnp.ones(L, bool), key=key, num_seeds=0)
   with pytest.raises(trojax.TrojaxError, match="NaN"):
     ik.retarget_batch(hand, jnp.stack([good, good.at[1, 1, 3].set(jnp.nan)]), jnp.ones(L, bool), key=key)
+
+
+def test_checks_accept_concrete_arrays_closed_over_by_jit():
+  """A mask or joint vector captured by a jitted closure is concrete, but jnp ops on it are traced
+  inside jit: the value checks must run on the host (numpy) or they raise TracerBoolConversionError."""
+  hand = hand_of("procedural:1")
+  tgt = targets(hand, 1, seed=2)[0]
+  mask = jnp.ones(hand.num_links, bool)
+  eager = ik.retarget(hand, tgt, mask, key=jax.random.key(0), num_seeds=2, iterations=5)
+  jitted = jax.jit(lambda t: ik.retarget(hand, t, mask, key=jax.random.key(0), num_seeds=2,
+                                         iterations=5))(tgt)
+  np.testing.assert_allclose(np.asarray(jitted.q), np.asarray(eager.q), atol=1e-5)
+  q = jnp.asarray(hand.rest)
+  fk = jax.jit(lambda T: forward_kinematics(hand, T, q))(jnp.eye(4))
+  np.testing.assert_allclose(np.asarray(fk), np.asarray(forward_kinematics(hand, jnp.eye(4), q)),
+                             atol=1e-6)

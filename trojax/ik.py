@@ -200,7 +200,7 @@ def check_inputs(hand: HandModel, T_world_link_target, link_mask, num_seeds: int
     raise TrojaxError(f"link_mask must have shape ({L},), got {jnp.shape(link_mask)}")
   if not isinstance(num_seeds, int) or num_seeds < 1:
     raise TrojaxError(f"num_seeds must be a positive int, got {num_seeds!r}")
-  if not isinstance(link_mask, jax.core.Tracer) and not bool(jnp.any(link_mask)):
+  if not isinstance(link_mask, jax.core.Tracer) and not np.any(np.asarray(link_mask)):
     raise TrojaxError("link_mask selects no link: nothing to retarget to")
   if not isinstance(T_world_link_target, jax.core.Tracer):
     sel = np.asarray(T_world_link_target)[np.asarray(link_mask, dtype=bool)]
@@ -249,7 +249,7 @@ def retarget_batch(hand: HandModel, T_world_link_target, link_mask, *, key, num_
   if link_mask.ndim == 1:
     link_mask = jnp.broadcast_to(link_mask, (B, link_mask.shape[0]))
   check_inputs(hand, T_world_link_target[0], link_mask[0], num_seeds)
-  if not isinstance(link_mask, jax.core.Tracer) and not bool(jnp.all(jnp.any(link_mask, axis=1))):
+  if not isinstance(link_mask, jax.core.Tracer) and not np.all(np.any(np.asarray(link_mask), axis=1)):
     raise TrojaxError("link_mask selects no link for some grasps of the batch")
   if not isinstance(T_world_link_target, jax.core.Tracer):
     sel = np.where(np.asarray(link_mask)[..., None, None], np.asarray(T_world_link_target), 0.0)

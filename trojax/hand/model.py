@@ -172,7 +172,7 @@ def check_inputs(hand: HandModel, T_world_root, q) -> None:
     raise TrojaxError(f"q must have shape ({hand.num_joints},) for hand {hand.name!r} "
                       f"(joints {list(hand.joint_names)}), got {jnp.shape(q)}")
   for name, x in (("q", q), ("T_world_root", T_world_root)):
-    if not isinstance(x, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(x))):
+    if not isinstance(x, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(x))):
       raise TrojaxError(f"{name} contains NaN or infinite values")
 
 
