@@ -75,6 +75,21 @@ def test_mimic_expansion_follows_declarations(loaded):
     assert all(vals[n] == pytest.approx(v, abs=1e-12) for n, v in actuated.items())
 
 
+def test_chain_base_is_the_roots_child_above_each_link(loaded):
+  """Walking the description's joints (by link name) up from each link reaches the root through
+  chain_base(i): a child of the root that is i or one of its ancestors."""
+  desc, hand = loaded
+  parent_of = {j.child: j.parent for j in desc.joints}
+  root = hand.link_names[0]
+  assert hand.chain_base(0) == 0
+  for i in range(1, hand.num_links):
+    path, name = [], hand.link_names[i]
+    while name != root:
+      path.append(name)
+      name = parent_of[name]
+    assert hand.link_names[hand.chain_base(i)] == path[-1], hand.link_names[i]
+
+
 def rotation_error(R1, R2) -> float:
   c = np.clip((np.trace(R1.T @ R2) - 1.0) / 2.0, -1.0, 1.0)
   return float(np.arccos(c)) if c < 1 - 1e-15 else float(np.linalg.norm(R1 - R2))

@@ -159,16 +159,9 @@ def _shape_seed(shapes) -> int:
   return zlib.crc32(repr(key).encode()) % (2**31)
 
 
-def _chain_base(hand, i: int) -> int:
-  """The ancestor of link i that hangs directly from the root (i itself when it does; 0 for root)."""
-  while i > 0 and hand.parent[i] > 0:
-    i = hand.parent[i]
-  return i
-
-
 def _fingers(hand, T_palm_link) -> dict[int, float]:
   """Finger base link -> ordinal in [0, 1] by azimuth of its origin about the palm normal."""
-  bases = sorted({_chain_base(hand, i) for i in range(1, hand.num_links)})
+  bases = sorted({hand.chain_base(i) for i in range(1, hand.num_links)})
   az = {b: np.arctan2(T_palm_link[b, 1, 3], T_palm_link[b, 0, 3]) for b in bases}
   ranked = sorted(bases, key=lambda b: az[b])
   return {b: k / max(len(ranked) - 1, 1) for k, b in enumerate(ranked)}
@@ -183,7 +176,7 @@ def _is_ancestor(hand, a: int, k: int) -> bool:
 
 
 def _footprint(hand, i: int, T_palm_link, fingers, graph_set) -> tuple[np.ndarray, np.ndarray]:
-  base = _chain_base(hand, i)
+  base = hand.chain_base(i)
   depth, j = 0, i
   while j > 0:
     depth += hand.kind[j] != 0

@@ -62,6 +62,13 @@ class HandModel:
         k = self.parent[k]
     return A
 
+  def chain_base(self, i: int) -> int:
+    """The ancestor of link i that hangs directly from the root (i itself when it does; 0 for the
+    root): the link a finger's chain starts from, fixed or moving."""
+    while i > 0 and self.parent[i] > 0:
+      i = self.parent[i]
+    return i
+
 
 jax.tree_util.register_dataclass(
     HandModel,

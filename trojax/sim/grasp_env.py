@@ -512,9 +512,9 @@ class GraspEnv(_env_base()):
 def finger_chains(hand, links) -> tuple[np.ndarray, int]:
   """(F,) finger link indices -> (F,) finger index per link, number of fingers. A finger is the
   subtree below one of the first moving joints under the root; links fixed to the palm, or
-  below it by fixed joints only, form one more group of their own. (trojax.hand.features'
-  `_chain_base`, the root's child, would join Schunk SVH's fixed palm part virtual_k to the
-  middle finger hanging from it.)"""
+  below it by fixed joints only, form one more group of their own. (`HandModel.chain_base`, the
+  root's child, which trojax.hand.features ranks fingers by, would join Schunk SVH's fixed palm
+  part virtual_k to the middle finger hanging from it.)"""
   from trojax.hand.model import FIXED
 
   def top_moving(i):

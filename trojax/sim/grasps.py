@@ -46,12 +46,6 @@ def _hull_halfspaces(scene) -> tuple[np.ndarray, np.ndarray]:
   return eq[:, :3], -eq[:, 3]
 
 
-def _chain_base(hand, i: int) -> int:
-  while i > 0 and hand.parent[i] > 0:
-    i = hand.parent[i]
-  return i
-
-
 _FK: dict = {}
 
 
@@ -101,13 +95,13 @@ def close_until_contact(hand, T_world_root, scene, *, q0=None, signs=None, steps
     links, pts = (np.asarray(a) for a in link_points)
   moved_by = {hand.source[i]: i for i in range(hand.num_links) if hand.source[i] >= 0
               and hand.multiplier[i] == 1 and hand.offset[i] == 0}
-  chain_of_joint = {j: _chain_base(hand, moved_by.get(j, 0)) for j in range(hand.num_joints)}
+  chain_of_joint = {j: hand.chain_base(moved_by.get(j, 0)) for j in range(hand.num_joints)}
   T_root = jnp.asarray(T_world_root, jnp.float32)
   ts = np.linspace(0.0, 1.0, steps)
   q = q0.copy()
   for chain in sorted({c for j, c in chain_of_joint.items() if signs[j] != 0 and c > 0}):
     joints = np.array([j for j, c in chain_of_joint.items() if c == chain and signs[j] != 0])
-    sel = np.array([_chain_base(hand, int(l)) == chain for l in links])
+    sel = np.array([hand.chain_base(int(l)) == chain for l in links])
     if not sel.any():
       continue
     Q = np.tile(q0, (steps, 1))
