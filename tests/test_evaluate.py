@@ -63,6 +63,49 @@ def test_mjx_evaluator_reports_the_datas_own_success_rate(tmp_path):
   fails = sum(v for k, v in out.items() if k.startswith("fail_"))
   assert fails + round(4 * out["success_rate"]) <= 4  # reasons only for grasps that were checked
   assert np.isnan(out["diversity"]) or out["diversity"] >= 0
+  assert 0.0 <= out["unrelaxed_success_rate"] <= 1.0
+
+
+def test_mjx_evaluator_relaxes_what_it_checks_and_counts_the_raw_grasps(tmp_path):
+  """With eval.relax the check runs on relaxed grasps: the box grasp pushed 8 mm into the box
+  fails the clutter protocol at once as given (penetration_object), and relaxed it starts clear
+  of the box and is simulated (here the opened fingers then miss the lift: not_lifted); without
+  it the grasps go through as given. unrelaxed_success_rate is the C MuJoCo clutter check of the
+  sampled grasps themselves, recomputed here from the same samples."""
+  from trojax.sim.check import REASONS, reference_check_grasps
+  from trojax.train.evaluate import _eval_sim
+
+  g = box_grasp(HAND)
+  hand = g["hand"]
+  rows = [_row(g, g["T_root"], g["q"], g["object_id"], 1), _row(g, g["T_root"], g["q"], objects.TINY[0], 2)]
+  trojax.data.write_shard(tmp_path / "a.npz", schema.pack_rows(rows))
+  base = config_lib.preset("tiny")
+  cfg = dataclasses.replace(
+      base, data=dataclasses.replace(base.data, dir=str(tmp_path), held_out=(g["object_id"],)),
+      eval=dataclasses.replace(base.eval, kind="mjx", scenes=1, grasps=4, ik_seeds=2,
+                               data_reference=False))  # the first test's batch: its compiled check
+  evaluator = make(cfg)
+  [(scene, hand, _)] = evaluator.items
+  sunk = g["T_root"].copy()
+  sunk[:3, 3] += 0.008 * (g["T_root"] @ hand.T_root_palm)[:3, 2]  # along the approach axis
+  opts = dict(protocol="clutter", options=_eval_sim())
+  before = reference_check_grasps(hand, scene, sunk[None], g["q"][None], **opts)
+  assert REASONS[int(before.reason[0])] == "penetration_object"
+  T, q = evaluator.checked(scene, hand, sunk[None], g["q"][None])
+  after = reference_check_grasps(hand, scene, T, q, **opts)
+  assert REASONS[int(after.reason[0])] != "penetration_object"
+  assert float(after.penetration_object[0]) < 0.5 * float(before.penetration_object[0])
+  assert not np.allclose(T, sunk[None])
+  off = make(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, relax=False)))
+  T0, q0 = off.checked(scene, hand, sunk[None], g["q"][None])
+  np.testing.assert_array_equal(T0, sunk[None])
+  np.testing.assert_array_equal(q0, g["q"][None])
+
+  params = trojax.model.init(cfg.model_config(), key=jax.random.key(0))
+  Ts, qs = evaluator.sampled(params, 0)
+  raw = reference_check_grasps(hand, scene, Ts, qs, **opts).success.sum() / cfg.eval.grasps
+  out = evaluator(params, 1)
+  assert out["unrelaxed_success_rate"] == raw
 
 
 def test_main_jobs_sampler_warm_up_compiles_what_the_evaluation_samples(tmp_path):

@@ -50,6 +50,10 @@ class EvalConfig:
   grasps: int = 8  # grasps sampled per scene
   ik_seeds: int = 8  # IK initialisations per grasp (supplementary C)
   data_reference: bool = True  # mjx: also check held-out dataset grasps once (data_success_rate)
+  # mjx: relax each sampled grasp as stage 1's are (trojax.sim.relax: fingers opened and the wrist
+  # backed off until it starts clear of the object) before the check; unrelaxed_success_rate
+  # reports the grasps as sampled.
+  relax: bool = True
 
 
 @dataclasses.dataclass(frozen=True)

@@ -121,7 +121,10 @@ class MJXEvaluator:
   (trojax.sim.metrics.diversity_std) over each scene's successful ones, averaged (NaN when no
   scene has two), the failure reasons, and `data_success_rate`: the same protocol and options on
   the first scenes x grasps held-out annotations, each in its own scene (computed once;
-  eval.data_reference), the rate a model that reproduced its data would reach. Each sampled scene
+  eval.data_reference), the rate a model that reproduced its data would reach. With `eval.relax`
+  each sampled grasp is relaxed first (trojax.sim.relax, as stage 1 relaxes its own: most
+  samples of a small model start a few mm inside the object, which the clutter protocol fails at
+  once), and `unrelaxed_success_rate` is the same protocol on the grasps as sampled, in C MuJoCo. Each sampled scene
   compiles its own simulation once; later evaluations reuse it, and `start_warm(params)` compiles
   them (and the sampler) in a thread while training runs, which the first evaluation waits for
   (the training loop starts it; on a CPU one scene's MJX compile takes ~105 s). The reference runs in C MuJoCo
@@ -142,6 +145,7 @@ class MJXEvaluator:
     self.items = [(a.scene(), a.hand_model(), a.target_id) for a in first_scenes(held, cfg.eval.scenes)]
     self.references = [held[i] for i in range(min(len(held), cfg.eval.scenes * cfg.eval.grasps))]
     self.data_reference, self.data_success_rate = cfg.eval.data_reference, None
+    self.relax = cfg.eval.relax
     self.key = jax.random.key(cfg.seed + 2)
     self._warming: threading.Thread | None = None
     self.warm_error: Exception | None = None
@@ -173,12 +177,32 @@ class MJXEvaluator:
     if self._warming is not None:
       self._warming.join()
 
+  def sampled(self, params: Params, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """Scene i's sampled grasps with finite values, q within limits -> (G,4,4), (G,J) float64."""
+    import trojax
+
+    scene, hand, _ = self.items[i]
+    g = trojax.sample(params, scene, hand, num_grasps=self.grasps, num_seeds=self.ik_seeds,
+                      key=jax.random.fold_in(self.key, i))
+    T, q = np.asarray(g.T_world_root, np.float64), np.asarray(g.q, np.float64)
+    ok = np.all(np.isfinite(T), axis=(1, 2)) & np.all(np.isfinite(q), axis=1)
+    return T[ok], np.clip(q[ok], hand.lower, hand.upper)
+
+  def checked(self, scene, hand, T, q) -> tuple[np.ndarray, np.ndarray]:
+    """The grasps the check runs: relaxed with `eval.relax` (one C MuJoCo process), else as given."""
+    from trojax.sim.relax import relax_scenes
+
+    if not self.relax:
+      return T, q
+    (T, q, _), = relax_scenes(hand, [(scene, T, q)])
+    return T, q
+
   def _check(self, scene, hand, T, q):
     from trojax.sim.check import check_grasps
 
     # batch_size = grasps: one compiled program per scene, whatever the count of finite samples.
-    return check_grasps(hand, scene, T, np.clip(q, hand.lower, hand.upper), protocol="clutter",
-                        options=_eval_sim(), batch_size=self.grasps)
+    return check_grasps(hand, scene, T, q, protocol="clutter", options=_eval_sim(),
+                        batch_size=self.grasps)
 
   def _data_success_rate(self) -> float:
     from trojax.sim.check import reference_check_grasps
@@ -189,28 +213,30 @@ class MJXEvaluator:
     return float(np.mean(ok))
 
   def __call__(self, params: Params, step: int) -> dict[str, float]:
-    import trojax
-    from trojax.sim.check import REASONS
+    from trojax.sim.check import REASONS, reference_check_grasps
     from trojax.sim.metrics import diversity_std
 
     self._join()
     params = _local(params)
-    succ, T_all, q_all, reasons = [], [], [], np.zeros(len(REASONS), int)
+    succ, raw, T_all, q_all, reasons = 0, 0, [], [], np.zeros(len(REASONS), int)
     for i, (scene, hand, _) in enumerate(self.items):
-      g = trojax.sample(params, scene, hand, num_grasps=self.grasps, num_seeds=self.ik_seeds,
-                        key=jax.random.fold_in(self.key, i))
-      T, q = np.asarray(g.T_world_root, np.float64), np.asarray(g.q, np.float64)
-      ok = np.all(np.isfinite(T), axis=(1, 2)) & np.all(np.isfinite(q), axis=1)
-      s = np.zeros(len(T), bool)
-      if ok.any():
-        rep = self._check(scene, hand, T[ok], q[ok])
-        s[ok] = np.asarray(rep.success)
-        reasons += np.bincount(np.asarray(rep.reason), minlength=len(REASONS))
-        T_all.append(T[ok][s[ok]])
-        q_all.append(q[ok][s[ok]])
-      succ.append(s)
-    s = np.concatenate(succ)
-    out = {"success_rate": float(s.mean()), "grasps": int(s.size)}
+      T, q = self.sampled(params, i)  # a non-finite sample counts as a failure
+      if not len(T):
+        continue
+      if self.relax:
+        raw += int(reference_check_grasps(hand, scene, T, q, protocol="clutter",
+                                          options=_eval_sim()).success.sum())
+      T, q = self.checked(scene, hand, T, q)
+      rep = self._check(scene, hand, T, q)
+      s = np.asarray(rep.success)
+      succ += int(s.sum())
+      reasons += np.bincount(np.asarray(rep.reason), minlength=len(REASONS))
+      T_all.append(T[s])
+      q_all.append(q[s])
+    total = len(self.items) * self.grasps
+    out = {"success_rate": succ / total, "grasps": total}
+    if self.relax:
+      out["unrelaxed_success_rate"] = raw / total
     # Diversity over the successes of each scene (vectors of different hands do not mix), averaged.
     div = [diversity_std(T, q) for T, q in zip(T_all, q_all) if len(T) >= 2]
     out["diversity"] = float(np.mean(div)) if div else float("nan")
