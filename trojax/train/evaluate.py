@@ -124,11 +124,11 @@ class MJXEvaluator:
   eval.data_reference), the rate a model that reproduced its data would reach. With `eval.relax`
   each sampled grasp is relaxed first (trojax.sim.relax, as stage 1 relaxes its own: most
   samples of a small model start a few mm inside the object, which the clutter protocol fails at
-  once), and `unrelaxed_success_rate` is the same protocol on the grasps as sampled, in C MuJoCo. Each sampled scene
-  compiles its own simulation once; later evaluations reuse it, and `start_warm(params)` compiles
-  them (and the sampler) in a thread while training runs, which the first evaluation waits for
-  (the training loop starts it; on a CPU one scene's MJX compile takes ~105 s). The reference runs in C MuJoCo
-  (trojax.sim.check.reference_check_grasps), which needs no compile: every annotation is a scene
+  once), and `unrelaxed_success_rate` is the same protocol on the grasps as sampled, in C
+  MuJoCo. Each sampled scene compiles its own simulation once; later evaluations reuse it, and
+  `start_warm(params)` compiles them (and the sampler) in a thread while training runs, which the
+  first evaluation waits for (the training loop starts it; on a CPU one scene's MJX compile takes
+  ~105 s). The reference runs in C MuJoCo (trojax.sim.check.reference_check_grasps), which needs no compile: every annotation is a scene
   of its own (its target's resting pose), and an MJX program per annotation would cost minutes.
   """
 
