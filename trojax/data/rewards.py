@@ -22,9 +22,9 @@ w_touch x min(n, touch_fingers) / touch_fingers, where n is the number of distin
 chains below the palm's first moving joints) with a link within touch_eps of the object in the
 saved grasp. On Schunk SVH most stage-1 grasps that the force check rejects are two-finger
 pinches that reclosing squeezes out (docs/BENCHMARKS.md); this term pays for a third finger.
-It is off by default: at w_touch = 2 the grasps that held the force check rose from 300 to 337
-on Schunk SVH with PPO seed 1 but fell from 70 to 44 with seed 2 (tiny objects, 6 iterations;
-docs/BENCHMARKS.md), so its effect is within the spread between seeds.
+It is off by default: over five PPO seeds on Schunk SVH, w_touch = 2 changed the grasps that
+held the force check by +37, -26, +3, -4 and -10 (tiny objects, 6 iterations; docs/BENCHMARKS.md),
+no effect beyond the spread between seeds.
 
 Diversity (`diversity_bonus`): a ring memory bank of the last BANK features of successful
 grasps (per policy); a new success earns w_div x clip(nearest bank distance / div_scale, 0, 1)

@@ -128,8 +128,9 @@ class MJXEvaluator:
   MuJoCo. Each sampled scene compiles its own simulation once; later evaluations reuse it, and
   `start_warm(params)` compiles them (and the sampler) in a thread while training runs, which the
   first evaluation waits for (the training loop starts it; on a CPU one scene's MJX compile takes
-  ~105 s). The reference runs in C MuJoCo (trojax.sim.check.reference_check_grasps), which needs no compile: every annotation is a scene
-  of its own (its target's resting pose), and an MJX program per annotation would cost minutes.
+  ~105 s). The reference runs in C MuJoCo (trojax.sim.check.reference_check_grasps), which
+  needs no compile: every annotation is a scene of its own (its target's resting pose), and an
+  MJX program per annotation would cost minutes.
   """
 
   def __init__(self, cfg):
@@ -204,16 +205,21 @@ class MJXEvaluator:
     return check_grasps(hand, scene, T, q, protocol="clutter", options=_eval_sim(),
                         batch_size=self.grasps)
 
-  def _data_success_rate(self) -> float:
+  @staticmethod
+  def _reference(scene, hand, T, q) -> np.ndarray:
+    """(G,) success of the same protocol and options in C MuJoCo (no compile)."""
     from trojax.sim.check import reference_check_grasps
 
-    ok = [bool(reference_check_grasps(a.hand_model(), a.scene(), a.T_world_root[None], a.q[None],
-                                      protocol="clutter", options=_eval_sim()).success[0])
+    return np.asarray(reference_check_grasps(hand, scene, T, q, protocol="clutter",
+                                             options=_eval_sim()).success)
+
+  def _data_success_rate(self) -> float:
+    ok = [bool(self._reference(a.scene(), a.hand_model(), a.T_world_root[None], a.q[None])[0])
           for a in self.references]
     return float(np.mean(ok))
 
   def __call__(self, params: Params, step: int) -> dict[str, float]:
-    from trojax.sim.check import REASONS, reference_check_grasps
+    from trojax.sim.check import REASONS
     from trojax.sim.metrics import diversity_std
 
     self._join()
@@ -224,8 +230,7 @@ class MJXEvaluator:
       if not len(T):
         continue
       if self.relax:
-        raw += int(reference_check_grasps(hand, scene, T, q, protocol="clutter",
-                                          options=_eval_sim()).success.sum())
+        raw += int(self._reference(scene, hand, T, q).sum())
       T, q = self.checked(scene, hand, T, q)
       rep = self._check(scene, hand, T, q)
       s = np.asarray(rep.success)
