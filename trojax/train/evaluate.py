@@ -190,7 +190,7 @@ class MJXEvaluator:
     return T[ok], np.clip(q[ok], hand.lower, hand.upper)
 
   def checked(self, scene, hand, T, q) -> tuple[np.ndarray, np.ndarray]:
-    """The grasps the check runs: relaxed with `eval.relax` (one C MuJoCo process), else as given."""
+    """The grasps the check runs: relaxed with `eval.relax` (one C MuJoCo process), else as is."""
     from trojax.sim.relax import relax_scenes
 
     if not self.relax:
