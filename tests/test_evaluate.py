@@ -64,15 +64,18 @@ def test_mjx_evaluator_reports_the_datas_own_success_rate(tmp_path):
   assert fails + round(4 * out["success_rate"]) <= 4  # reasons only for grasps that were checked
   assert np.isnan(out["diversity"]) or out["diversity"] >= 0
   assert 0.0 <= out["unrelaxed_success_rate"] <= 1.0
+  assert 0.0 <= out["closed_success_rate"] <= 1.0
 
 
-def test_mjx_evaluator_relaxes_what_it_checks_and_counts_the_raw_grasps(tmp_path):
+def test_mjx_evaluator_relaxes_and_closes_what_it_checks_and_counts_the_raw_grasps(tmp_path):
   """With eval.relax the check runs on relaxed grasps: the box grasp pushed 8 mm into the box
   fails the clutter protocol at once as given (penetration_object), and relaxed it starts clear
   of the box and is simulated (here the opened fingers then miss the lift: not_lifted); without
-  it the grasps go through as given. unrelaxed_success_rate is the C MuJoCo clutter check of the
-  sampled grasps themselves, recomputed here from the same samples."""
+  it the grasps go through as given. Closed to contact again (eval.close) it holds.
+  unrelaxed_success_rate and closed_success_rate are C MuJoCo clutter checks of the sampled
+  grasps themselves and of the relaxed ones closed, recomputed here from the same samples."""
   from trojax.sim.check import REASONS, reference_check_grasps
+  from trojax.sim.closing import closing_signs
   from trojax.train.evaluate import _eval_sim
 
   g = box_grasp(HAND)
@@ -96,6 +99,12 @@ def test_mjx_evaluator_relaxes_what_it_checks_and_counts_the_raw_grasps(tmp_path
   assert REASONS[int(after.reason[0])] != "penetration_object"
   assert float(after.penetration_object[0]) < 0.5 * float(before.penetration_object[0])
   assert not np.allclose(T, sunk[None])
+  # eval.close: each finger closed again from the relaxed q closes it back onto the box, as the
+  # row's own q was made (tests/simref.py: close_until_contact from rest), and the grasp holds.
+  qc = evaluator.closed(scene, hand, T, q)
+  assert np.all(closing_signs(hand) * (qc - q) >= 0) and np.abs(qc - q).max() > 0.3
+  np.testing.assert_allclose(qc[0], g["q"], atol=0.02)
+  assert REASONS[int(reference_check_grasps(hand, scene, T, qc, **opts).reason[0])] == "success"
   off = make(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, relax=False)))
   T0, q0 = off.checked(scene, hand, sunk[None], g["q"][None])
   np.testing.assert_array_equal(T0, sunk[None])
@@ -106,6 +115,9 @@ def test_mjx_evaluator_relaxes_what_it_checks_and_counts_the_raw_grasps(tmp_path
   raw = reference_check_grasps(hand, scene, Ts, qs, **opts).success.sum() / cfg.eval.grasps
   out = evaluator(params, 1)
   assert out["unrelaxed_success_rate"] == raw
+  Tr, qr = evaluator.checked(scene, hand, Ts, qs)
+  closed = reference_check_grasps(hand, scene, Tr, evaluator.closed(scene, hand, Tr, qr), **opts)
+  assert out["closed_success_rate"] == closed.success.sum() / cfg.eval.grasps
 
 
 def test_main_jobs_sampler_warm_up_compiles_what_the_evaluation_samples(tmp_path):

@@ -385,4 +385,6 @@ def test_main_job_summary_is_strict_json_and_says_why_grasps_failed():
   assert back["eval"]["diversity"] is None and back["t"] == [None, 1.5]
   assert back["eval"]["fail_penetration_object"] == 8
   assert "diversity 0.25" in summary_line({**metrics, "diversity": 0.25}, {})
-  assert "before relaxing: 6.2%" in summary_line({**metrics, "unrelaxed_success_rate": 1 / 16}, {})
+  assert "before relaxing: 6.2%)" in summary_line({**metrics, "unrelaxed_success_rate": 1 / 16}, {})
+  both = summary_line({**metrics, "unrelaxed_success_rate": 1 / 16, "closed_success_rate": 0.875}, {})
+  assert "(as sampled, before relaxing: 6.2%; its fingers closed to contact: 87.5%)" in both

@@ -54,6 +54,10 @@ class EvalConfig:
   # backed off until it starts clear of the object) before the check; unrelaxed_success_rate
   # reports the grasps as sampled.
   relax: bool = True
+  # mjx: also check (in C MuJoCo) the relaxed grasps with each finger then closed from its relaxed
+  # q until it touches the target's hull (trojax.sim.grasps.close_until_contact):
+  # closed_success_rate, the model's wrist poses under a simple grasp controller (its q replaced).
+  close: bool = True
 
 
 @dataclasses.dataclass(frozen=True)

@@ -125,10 +125,13 @@ class MJXEvaluator:
   each sampled grasp is relaxed first (trojax.sim.relax, as stage 1 relaxes its own: most
   samples of a small model start a few mm inside the object, which the clutter protocol fails at
   once), and `unrelaxed_success_rate` is the same protocol on the grasps as sampled, in C
-  MuJoCo. Each sampled scene compiles its own simulation once; later evaluations reuse it, and
-  `start_warm(params)` compiles them (and the sampler) in a thread while training runs, which the
-  first evaluation waits for (the training loop starts it; on a CPU one scene's MJX compile takes
-  ~105 s). The reference runs in C MuJoCo (trojax.sim.check.reference_check_grasps), which
+  MuJoCo. With `eval.close`, `closed_success_rate` checks the same wrists, in C MuJoCo, with
+  each finger closed from the checked q until it touches the target's hull: the model's wrist
+  poses under a simple grasp controller that replaces its q (an untrained model's wrists get
+  nothing from it, docs/BENCHMARKS.md). Each sampled scene compiles its own simulation once;
+  later evaluations reuse it, and `start_warm(params)` compiles them (and the sampler) in a
+  thread while training runs, which the first evaluation waits for (the training loop starts it;
+  on a CPU one scene's MJX compile takes ~105 s). The reference runs in C MuJoCo (trojax.sim.check.reference_check_grasps), which
   needs no compile: every annotation is a scene of its own (its target's resting pose), and an
   MJX program per annotation would cost minutes.
   """
@@ -146,7 +149,7 @@ class MJXEvaluator:
     self.items = [(a.scene(), a.hand_model(), a.target_id) for a in first_scenes(held, cfg.eval.scenes)]
     self.references = [held[i] for i in range(min(len(held), cfg.eval.scenes * cfg.eval.grasps))]
     self.data_reference, self.data_success_rate = cfg.eval.data_reference, None
-    self.relax = cfg.eval.relax
+    self.relax, self.close = cfg.eval.relax, cfg.eval.close
     self.key = jax.random.key(cfg.seed + 2)
     self._warming: threading.Thread | None = None
     self.warm_error: Exception | None = None
@@ -198,6 +201,16 @@ class MJXEvaluator:
     (T, q, _), = relax_scenes(hand, [(scene, T, q)])
     return T, q
 
+  @staticmethod
+  def closed(scene, hand, T, q) -> np.ndarray:
+    """(G,J) q of the checked grasps with each finger closed from it until it touches the target's
+    hull (trojax.sim.grasps.close_until_contact, the hand's own feature points); wrists kept."""
+    from trojax.sim.closing import closing_signs
+    from trojax.sim.grasps import close_until_contact
+
+    signs = closing_signs(hand)
+    return np.stack([close_until_contact(hand, T[k], scene, q0=q[k], signs=signs) for k in range(len(T))])
+
   def _check(self, scene, hand, T, q):
     from trojax.sim.check import check_grasps
 
@@ -224,7 +237,8 @@ class MJXEvaluator:
 
     self._join()
     params = _local(params)
-    succ, raw, T_all, q_all, reasons = 0, 0, [], [], np.zeros(len(REASONS), int)
+    succ, raw, closed, T_all, q_all = 0, 0, 0, [], []
+    reasons = np.zeros(len(REASONS), int)
     for i, (scene, hand, _) in enumerate(self.items):
       T, q = self.sampled(params, i)  # a non-finite sample counts as a failure
       if not len(T):
@@ -238,10 +252,14 @@ class MJXEvaluator:
       reasons += np.bincount(np.asarray(rep.reason), minlength=len(REASONS))
       T_all.append(T[s])
       q_all.append(q[s])
+      if self.close:
+        closed += int(self._reference(scene, hand, T, self.closed(scene, hand, T, q)).sum())
     total = len(self.items) * self.grasps
     out = {"success_rate": succ / total, "grasps": total}
     if self.relax:
       out["unrelaxed_success_rate"] = raw / total
+    if self.close:
+      out["closed_success_rate"] = closed / total
     # Diversity over the successes of each scene (vectors of different hands do not mix), averaged.
     div = [diversity_std(T, q) for T, q in zip(T_all, q_all) if len(T) >= 2]
     out["diversity"] = float(np.mean(div)) if div else float("nan")

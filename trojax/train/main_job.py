@@ -81,8 +81,10 @@ def summary_line(metrics: dict, times: dict) -> str:
   div = (f"diversity {div:.3g}" if math.isfinite(div)
          else "diversity n/a (no scene had two successful grasps)")
   fails = [f"{k[len('fail_'):]} {v}" for k, v in metrics.items() if k.startswith("fail_")]
-  raw = metrics.get("unrelaxed_success_rate")
-  raw = f" (as sampled, before relaxing: {raw:.1%})" if raw is not None else ""
+  extra = [f"{label}: {metrics[k]:.1%}" for k, label in
+           [("unrelaxed_success_rate", "as sampled, before relaxing"),
+            ("closed_success_rate", "its fingers closed to contact")] if k in metrics]
+  raw = f" ({'; '.join(extra)})" if extra else ""
   return (f"held-out success rate {metrics['success_rate']:.1%} over {metrics['grasps']} grasps{raw}, "
           f"{div}" + (f"; failed: {', '.join(fails)}" if fails else "")
           + f" (the held-out data's own grasps: {metrics['data_success_rate']:.1%}); "
