@@ -12,9 +12,14 @@ import trojax
 
 DATA = Path(__file__).parent / "data"
 PROCEDURAL = [f"procedural:{s}" for s in range(20)]
+# One procedural hand of each structure PROCEDURAL has, by what the kinematics branch on: finger
+# count (2-5), an opposable thumb (f0), a mimic joint (tests/test_procedural.py checks the cover).
+# The compile-bound tests run on these: an IK program compiles per hand (7-14 s on 2 cores).
+PROCEDURAL_DISTINCT = [f"procedural:{s}" for s in (0, 1, 4, 6, 7, 11, 12, 16)]
 FILES = [str(DATA / "mimic_prismatic.urdf"), str(DATA / "anchored.xml")]
 LIBRARY = trojax.list_hands()
 ALL = PROCEDURAL + FILES + LIBRARY
+DISTINCT = PROCEDURAL_DISTINCT + FILES + LIBRARY
 
 
 def random_configs(hand, n: int, seed: int = 0, dtype=jnp.float64):

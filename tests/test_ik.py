@@ -14,7 +14,7 @@ from trojax import ik
 from trojax.hand.library import load_description
 from trojax.hand.model import batch_forward_kinematics as batch_fk, build_hand, forward_kinematics
 
-from hands import ALL, PROCEDURAL, random_configs
+from hands import ALL, DISTINCT, PROCEDURAL, random_configs
 
 B = 256
 
@@ -29,7 +29,7 @@ def targets(hand, n, seed, dtype=jnp.float32):
   return batch_fk(hand, T, q)
 
 
-@pytest.mark.parametrize("name", ALL)
+@pytest.mark.parametrize("name", DISTINCT)
 def test_recovers_exact_targets(name):
   hand = hand_of(name)
   tgt = targets(hand, B, seed=0)

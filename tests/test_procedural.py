@@ -243,3 +243,18 @@ def test_custom_ranges_respected(tmp_path):
     assert all(len(js) == 4 for js in fingers.values())
     text = procedural_urdf(seed, r)
     assert "<capsule" not in text and "<mimic" not in text
+
+
+def test_distinct_hands_cover_every_structure_of_the_procedural_test_hands():
+  """tests/hands.py's PROCEDURAL_DISTINCT, which the compile-bound tests run on instead of all of
+  PROCEDURAL, has each (finger count, thumb, mimic joint) combination that PROCEDURAL has."""
+  from hands import PROCEDURAL, PROCEDURAL_DISTINCT
+  from trojax.hand.library import load_description
+
+  def structure(name):
+    desc, _, _ = load_description(name)
+    fingers = {j.name.split("_")[0] for j in desc.joints if "_" in j.name}
+    return len(fingers), "f0" in fingers, any(j.mimic for j in desc.joints)
+
+  every = {structure(n) for n in PROCEDURAL}
+  assert {structure(n) for n in PROCEDURAL_DISTINCT} == every and len(every) == len(PROCEDURAL_DISTINCT)
