@@ -65,26 +65,36 @@ def save_glb(meshes, path) -> Path:
 
 def save_png(meshes, path, *, title: str = "", views=((25, -60), (80, -90)), max_faces: int = 40000) -> Path:
   """A few matplotlib views of the meshes, shaded by face normal."""
+  return save_png_panels([(meshes, "")] * len(views), path, title=title, views=views, max_faces=max_faces)
+
+
+def save_png_panels(panels, path, *, title: str = "", views=None, view=(25, -60),
+                    max_faces: int = 40000, columns: int = 4) -> Path:
+  """panels [(meshes, caption)] -> one PNG, a panel each (`views[k]` or `view`), in rows of
+  `columns`; each panel framed on its own meshes, thinned to at most `max_faces` faces."""
   import matplotlib
 
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
   from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-  tris, colors = _triangles(meshes, max_faces)
-  lo, hi = tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)
-  centre, half = (lo + hi) / 2, (hi - lo).max() / 2 * 1.05
-  fig = plt.figure(figsize=(5 * len(views), 5))
-  for k, (elev, azim) in enumerate(views):
-    ax = fig.add_subplot(1, len(views), k + 1, projection="3d")
+  cols = min(columns, len(panels))
+  rows = -(-len(panels) // cols)
+  fig = plt.figure(figsize=(5 * cols, 5 * rows))
+  for k, (meshes, caption) in enumerate(panels):
+    tris, colors = _triangles(meshes, max_faces)
+    lo, hi = tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)
+    centre, half = (lo + hi) / 2, (hi - lo).max() / 2 * 1.05
+    ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
     ax.add_collection3d(Poly3DCollection(tris, facecolors=colors, edgecolors="none"))
     for setlim, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
       setlim(c - half, c + half)
     ax.set_box_aspect((1, 1, 1))
-    ax.view_init(elev=elev, azim=azim)
+    ax.view_init(*(view if views is None else views[k]))
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")
+    ax.set_title(caption)
   fig.suptitle(title)
   fig.tight_layout()
   out = _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))

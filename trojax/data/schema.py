@@ -95,16 +95,24 @@ def hand_model(hand: str, hand_params: str = ""):
 
   if not hand_params:
     return load_hand(hand)
-  from trojax.hand.derive import derive_hand
   from trojax.hand.features import link_features
-  from trojax.hand.library import load_description
   from trojax.hand.model import build_hand
 
-  params = derive_params(hand_params)
-  desc, rest, T_root_palm = load_description(hand)
-  derived, _ = derive_hand(desc, **params)
+  derived, rest, T_root_palm = hand_description(hand, hand_params)
   model = build_hand(derived, rest=rest, T_root_palm=T_root_palm)
   return dataclasses.replace(model, features=link_features(derived, model))
+
+
+def hand_description(hand: str, hand_params: str = ""):
+  """(HandDescription, rest, T_root_palm) of a row's hand, derived with `hand_params` if any."""
+  from trojax.hand.library import load_description
+
+  desc, rest, T_root_palm = load_description(hand)
+  if hand_params:
+    from trojax.hand.derive import derive_hand
+
+    desc, _ = derive_hand(desc, **derive_params(hand_params))
+  return desc, rest, T_root_palm
 
 
 def derive_params(hand_params: str) -> dict:

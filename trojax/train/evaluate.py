@@ -146,7 +146,10 @@ class MJXEvaluator:
       raise TrojaxError(f"eval.kind=mjx: no held-out annotations in {cfg.data.dir}; set data.held_out "
                         f"or data.held_out_fraction")
     self.grasps, self.ik_seeds = cfg.eval.grasps, cfg.eval.ik_seeds
-    self.items = [(a.scene(), a.hand_model(), a.target_id) for a in first_scenes(held, cfg.eval.scenes)]
+    firsts = first_scenes(held, cfg.eval.scenes)
+    self.items = [(a.scene(), a.hand_model(), a.target_id) for a in firsts]
+    self.hands = [(a.hand, a.hand_params) for a in firsts]  # row names, for pictures (train/report.py)
+    self.last: list[dict] = []  # what the latest call checked, per scene (below)
     self.references = [held[i] for i in range(min(len(held), cfg.eval.scenes * cfg.eval.grasps))]
     self.data_reference, self.data_success_rate = cfg.eval.data_reference, None
     self.relax, self.close = cfg.eval.relax, cfg.eval.close
@@ -239,6 +242,7 @@ class MJXEvaluator:
     params = _local(params)
     succ, raw, closed, T_all, q_all = 0, 0, 0, [], []
     reasons = np.zeros(len(REASONS), int)
+    self.last = []
     for i, (scene, hand, _) in enumerate(self.items):
       T, q = self.sampled(params, i)  # a non-finite sample counts as a failure
       if not len(T):
@@ -252,8 +256,10 @@ class MJXEvaluator:
       reasons += np.bincount(np.asarray(rep.reason), minlength=len(REASONS))
       T_all.append(T[s])
       q_all.append(q[s])
+      self.last.append(dict(item=i, T_world_root=T, q=q, reason=np.asarray(rep.reason)))
       if self.close:
-        closed += int(self._reference(scene, hand, T, self.closed(scene, hand, T, q)).sum())
+        self.last[-1]["q_closed"] = self.closed(scene, hand, T, q)
+        closed += int(self._reference(scene, hand, T, self.last[-1]["q_closed"]).sum())
     total = len(self.items) * self.grasps
     out = {"success_rate": succ / total, "grasps": total}
     if self.relax:

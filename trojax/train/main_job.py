@@ -6,10 +6,12 @@ End to end on a CPU in minutes, every stage real and small:
   2. the VQ-VAE patch encoder on the dataset's clouds (OUT/vqvae);
   3. the tiny denoiser on the dataset's grasps, VQ-VAE frozen (OUT/diffusion);
   4. grasps sampled (trojax.sample + IK) in a held-out scene of a held-out object (HELD_OUT, never
-     trained on), checked in MJX with the clutter protocol; success rate and diversity printed.
+     trained on), relaxed, checked in MJX with the clutter protocol; success rate and diversity
+     printed, with the rates as sampled and closed to contact (trojax.train.evaluate); pictures
+     (trojax.train.report): OUT/training.png (loss curves), OUT/held_out_0.glb and .png.
 A tiny run shows the pipeline working end to end and how fast each stage is on this machine; its
-success rate is whatever up to 300 steps on about ten grasps give (typically zero). What a
-GPU run is for: the gpu data preset and the 10M model (README).
+success rate is whatever up to 300 steps on about ten grasps give (4-5 of 16 relaxed, 2026-12-18).
+What a GPU run is for: the gpu data preset and the 10M model (README).
 """
 
 from __future__ import annotations
@@ -101,6 +103,7 @@ def run(out, *, progress: bool = True) -> dict:
   from trojax.train import config as config_lib
   from trojax.train.evaluate import MJXEvaluator
   from trojax.train.loop import train
+  from trojax.train.report import held_out_pictures, loss_curves
 
   out = Path(out)
   times = {}
@@ -143,10 +146,15 @@ def run(out, *, progress: bool = True) -> dict:
         "MJX clutter check")
   metrics = evaluator(dm.params, dm.step)
   times["eval_s"] = time.perf_counter() - t0
+  pictures = [loss_curves({"VQ-VAE patch encoder": out / "vqvae", "denoiser": out / "diffusion"},
+                          out / "training.png")] + held_out_pictures(evaluator, out)
   result = {"annotations": summary["annotations"], "eval": metrics, "time_s": times,
-            "denoiser_steps": dm.step, "checkpoint": str(dm.checkpoint)}
+            "denoiser_steps": dm.step, "checkpoint": str(dm.checkpoint),
+            "pictures": [str(p) for p in pictures]}
   # Strict JSON: a NaN diversity (no scene with two successes) is written as null.
   (out / "main_job.json").write_text(json.dumps(jsonable(result), indent=1))
   print("\n" + summary_line(metrics, times))
   print(f"checkpoint: {dm.checkpoint} (trojax.load_checkpoint); summary: {out / 'main_job.json'}")
+  print(f"pictures: {', '.join(p.name for p in pictures)} in {out} (loss curves; the held-out "
+        "scene with every checked grasp as GLB, and grasps around the target as PNG)")
   return result
