@@ -131,9 +131,11 @@ class MJXEvaluator:
   nothing from it, docs/BENCHMARKS.md). Each sampled scene compiles its own simulation once;
   later evaluations reuse it, and `start_warm(params)` compiles them (and the sampler) in a
   thread while training runs, which the first evaluation waits for (the training loop starts it;
-  on a CPU one scene's MJX compile takes ~105 s). The reference runs in C MuJoCo (trojax.sim.check.reference_check_grasps), which
-  needs no compile: every annotation is a scene of its own (its target's resting pose), and an
-  MJX program per annotation would cost minutes.
+  on a CPU one scene's MJX compile takes ~105 s). The reference runs in C MuJoCo
+  (trojax.sim.check.reference_check_grasps), which needs no compile: every annotation is a scene
+  of its own (its target's resting pose), and an MJX program per annotation would cost minutes.
+  After a call, `last` holds per scene with a finite sample what was checked (item index,
+  T_world_root, q, reason; q_closed with eval.close), for trojax.train.report's pictures.
   """
 
   def __init__(self, cfg):
@@ -149,7 +151,7 @@ class MJXEvaluator:
     firsts = first_scenes(held, cfg.eval.scenes)
     self.items = [(a.scene(), a.hand_model(), a.target_id) for a in firsts]
     self.hands = [(a.hand, a.hand_params) for a in firsts]  # row names, for pictures (train/report.py)
-    self.last: list[dict] = []  # what the latest call checked, per scene (below)
+    self.last: list[dict] = []  # what the latest call checked (the class docstring)
     self.references = [held[i] for i in range(min(len(held), cfg.eval.scenes * cfg.eval.grasps))]
     self.data_reference, self.data_success_rate = cfg.eval.data_reference, None
     self.relax, self.close = cfg.eval.relax, cfg.eval.close

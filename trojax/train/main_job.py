@@ -146,8 +146,10 @@ def run(out, *, progress: bool = True) -> dict:
         "MJX clutter check")
   metrics = evaluator(dm.params, dm.step)
   times["eval_s"] = time.perf_counter() - t0
+  # No held-out pictures when every sample was non-finite (nothing was checked).
   pictures = [loss_curves({"VQ-VAE patch encoder": out / "vqvae", "denoiser": out / "diffusion"},
-                          out / "training.png")] + held_out_pictures(evaluator, out)
+                          out / "training.png")]
+  pictures += held_out_pictures(evaluator, out) if evaluator.last else []
   result = {"annotations": summary["annotations"], "eval": metrics, "time_s": times,
             "denoiser_steps": dm.step, "checkpoint": str(dm.checkpoint),
             "pictures": [str(p) for p in pictures]}

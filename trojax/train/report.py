@@ -64,7 +64,8 @@ def _hand_meshes(hand, desc, T_world_root, q, prefix: str) -> list:
   from trojax import viz
   from trojax.hand.model import jit_forward_kinematics
 
-  T = np.asarray(jit_forward_kinematics(hand, jnp.asarray(T_world_root, jnp.float32), jnp.asarray(q, jnp.float32)))
+  T = np.asarray(jit_forward_kinematics(hand, jnp.asarray(T_world_root, jnp.float32),
+                                        jnp.asarray(q, jnp.float32)))
   meshes = viz.hand_meshes(desc, hand.link_names, T)
   for m in meshes:
     m.metadata["name"] = f"{prefix}/{m.metadata['name']}"
