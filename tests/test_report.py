@@ -85,3 +85,26 @@ def test_held_out_pictures_place_each_checked_grasp_and_name_its_outcome(tmp_pat
   assert nearest(0, "not_lifted") < -0.1  # 20 cm back: every vertex more than 10 cm off it
   img = matplotlib.image.imread(png)
   assert img.ndim == 3 and 1.5 * img.shape[0] < img.shape[1] < 2.5 * img.shape[0]  # two panels, one row
+
+
+def test_atomic_write_gives_plain_file_permissions_and_leaves_nothing_on_error(tmp_path):
+  """trojax.files.atomic_write: the file gets what open() would give (0666 less the umask, not
+  tempfile's 0600); a write that raises leaves neither the file nor a temporary one."""
+  import os
+  import stat
+
+  from trojax.files import atomic_write
+
+  old = os.umask(0o022)
+  try:
+    path = atomic_write(tmp_path / "sub" / "a.txt", lambda tmp: open(tmp, "w").write("x"))
+  finally:
+    os.umask(old)
+  assert path.read_text() == "x" and stat.S_IMODE(path.stat().st_mode) == 0o644
+
+  def fail(tmp):
+    open(tmp, "w").write("half")
+    raise RuntimeError("disk full")
+  with pytest.raises(RuntimeError):
+    atomic_write(tmp_path / "b.txt", fail)
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["sub"]

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from trojax.files import atomic_write
 from trojax.hand.description import HandDescription
 from trojax.hand.features import link_mesh
 
@@ -40,27 +39,13 @@ def _finger_of(desc: HandDescription, link: str) -> int:
   return children.index(link) + 1 if link in children else 0
 
 
-def _atomic_write(path: Path, write) -> Path:
-  path = Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-  os.close(fd)
-  try:
-    write(tmp)
-    os.replace(tmp, path)
-  finally:
-    if os.path.exists(tmp):
-      os.remove(tmp)
-  return path
-
-
 def save_glb(meshes, path) -> Path:
   import trimesh
 
   scene = trimesh.Scene()
   for k, m in enumerate(meshes):
     scene.add_geometry(m, node_name=m.metadata.get("name", f"mesh{k}"))
-  return _atomic_write(path, lambda tmp: scene.export(tmp, file_type="glb"))
+  return atomic_write(path, lambda tmp: scene.export(tmp, file_type="glb"))
 
 
 def save_png(meshes, path, *, title: str = "", views=((25, -60), (80, -90)), max_faces: int = 40000) -> Path:
@@ -97,7 +82,7 @@ def save_png_panels(panels, path, *, title: str = "", views=None, view=(25, -60)
     ax.set_title(caption)
   fig.suptitle(title)
   fig.tight_layout()
-  out = _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+  out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
   plt.close(fig)
   return out
 

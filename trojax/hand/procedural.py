@@ -30,12 +30,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from trojax.errors import TrojaxError
+from trojax.files import atomic_write
 
 # Bumped whenever a seed's hand changes, so caches of written hands can key on it.
 GENERATOR_VERSION = 1
@@ -315,18 +315,7 @@ def write_procedural_hand(seed: int, path: str | os.PathLike,
                           ranges: ProceduralRanges = ProceduralRanges()) -> Path:
   """Write `procedural_urdf(seed, ranges)` to `path` atomically (temp file, then os.replace)."""
   text = procedural_urdf(seed, ranges)
-  path = Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  # The temp file lives in the target directory so os.replace stays a same-filesystem rename.
-  fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-  try:
-    with os.fdopen(fd, "w") as f:
-      f.write(text)
-    os.replace(tmp, path)
-  except BaseException:
-    Path(tmp).unlink(missing_ok=True)
-    raise
-  return path
+  return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def procedural_rest(seed: int, ranges: ProceduralRanges = ProceduralRanges()) -> dict[str, float]:

@@ -40,15 +40,14 @@ file or a folder searched recursively) and writes the Fig. 2 histograms as PNG.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
 from trojax.errors import TrojaxError
+from trojax.files import atomic_write
 
 SIGMA = 0.05  # m
 R_MAX = 0.20  # m
@@ -184,16 +183,10 @@ def plot_histograms(values: dict, path, *, bins: int = 20) -> None:
     ax.set_xlabel("score")
   axes[0][0].set_ylabel("grasps")
   fig.tight_layout()
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".png", dir=path.parent)
-  os.close(fd)
   try:
-    fig.savefig(tmp, format="png", dpi=120)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=120))
   finally:
     plt.close(fig)
-    if os.path.exists(tmp):
-      os.remove(tmp)
 
 
 def read_columns(paths) -> dict[str, np.ndarray]:

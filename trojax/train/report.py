@@ -35,7 +35,7 @@ def loss_curves(runs: dict, path) -> Path:
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
-  from trojax.viz import _atomic_write
+  from trojax.files import atomic_write
 
   curves = {title: train_curve(run) for title, run in runs.items()}
   fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6), squeeze=False)
@@ -47,7 +47,7 @@ def loss_curves(runs: dict, path) -> Path:
     ax.set_title(title)
     ax.grid(alpha=0.3)
   fig.tight_layout()
-  out = _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+  out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
   plt.close(fig)
   return out
 
