@@ -41,7 +41,7 @@ def test_loss_curves_plot_the_logs_train_lines(tmp_path):
 
 def test_held_out_pictures_place_each_checked_grasp_and_name_its_outcome(tmp_path):
   """Two known grasps of the simulator tests' box (tests/simref.py): closed on it (success) and
-  the same 20 cm back (not_lifted). The GLB holds the scene once and every linked shape of each
+  the same 20 cm back (not_lifted). The GLB holds the scene once and every shaped link of each
   grasp under a node named by grasp and outcome, placed where the grasp puts it: the first hand
   touches the box, the second is far from it. The PNG has one panel per grasp."""
   g = box_grasp(HAND)
