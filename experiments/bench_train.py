@@ -100,8 +100,11 @@ def main(argv=None) -> int:
     div = "n/a: fewer than 2 successes in a scene" if e.get("diversity") is None else f"{e['diversity']:.4g}"
     ref = "" if e.get("data_success_rate") is None else f", the scenes' own data {e['data_success_rate']:.3f}"
     fails = ", ".join(f"{k[5:]} {v}" for k, v in e.items() if k.startswith("fail_"))
+    also = "".join(f"; {label} {e[k]:.3f}" for k, label in [("unrelaxed_success_rate", "as sampled"),
+                                                          ("closed_success_rate", "closed to contact")]
+                   if e.get(k) is not None)
     rows.append([f"held-out success @ step {e['step']}",
-                 f"{e['success_rate']:.3f} of {e['grasps']} (diversity {div}{ref}; failures: "
+                 f"{e['success_rate']:.3f} of {e['grasps']} (diversity {div}{ref}{also}; failures: "
                  f"{fails or 'none'}; {e.get('eval_s', float('nan')):.0f} s)"])
   if a.export:
     path = checkpoint.export(res.checkpoint, a.export, dtype=a.export_dtype)
