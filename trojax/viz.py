@@ -30,6 +30,16 @@ def hand_meshes(desc: HandDescription, link_names, T_world_link) -> list:
   return out
 
 
+def posed_hand_meshes(hand, desc: HandDescription, T_world_root, q) -> list:
+  """`hand_meshes` at a wrist pose (4,4) and joint values (J,), through the hand's FK."""
+  import jax.numpy as jnp
+
+  from trojax.hand.model import jit_forward_kinematics
+
+  T = jit_forward_kinematics(hand, jnp.asarray(T_world_root, jnp.float32), jnp.asarray(q, jnp.float32))
+  return hand_meshes(desc, hand.link_names, np.asarray(T))
+
+
 def _finger_of(desc: HandDescription, link: str) -> int:
   """Index of the root child whose subtree holds `link` (0 for the root)."""
   parent = {j.child: j.parent for j in desc.joints}
@@ -37,6 +47,31 @@ def _finger_of(desc: HandDescription, link: str) -> int:
     link = parent[link]
   children = [j.child for j in desc.joints if j.parent == desc.root]
   return children.index(link) + 1 if link in children else 0
+
+
+def placed(mesh, T, rgba, name: str):
+  """A copy of `mesh` moved by T (4,4), coloured `rgba` and named `name`."""
+  m = mesh.copy()
+  m.apply_transform(T)
+  m.visual.face_colors = rgba
+  m.metadata["name"] = name
+  return m
+
+
+def world_meshes(scene, *, table_size: float | None = None) -> list:
+  """A scene's target ("object"), obstacles ("obstacle{k}") and environment parts ("env{k}") as
+  trimeshes in the world; `table_size` (m) crops planes (for close-up pictures)."""
+  from trojax.scene.scene import _env_meshes
+
+  out = [placed(scene.target.mesh, scene.T_world_object, [200, 60, 60, 255], "object")]
+  out += [placed(o.mesh, T, [120, 120, 160, 255], f"obstacle{k}")
+          for k, (o, T) in enumerate(zip(scene.obstacles, scene.T_world_obstacles))]
+  for k, (m, T) in enumerate(_env_meshes(scene.env)):
+    if table_size is not None and len(m.faces) == 2:  # a plane's rectangle
+      m = m.copy()
+      m.vertices = np.clip(m.vertices, -table_size / 2, table_size / 2)
+    out.append(placed(m, T, [170, 170, 170, 255], f"env{k}"))
+  return out
 
 
 def save_glb(meshes, path) -> Path:
@@ -66,8 +101,11 @@ def save_png_panels(panels, path, *, title: str = "", views=None, view=(25, -60)
   cols = min(columns, len(panels))
   rows = -(-len(panels) // cols)
   fig = plt.figure(figsize=(5 * cols, 5 * rows))
+  shaded = {}  # save_png's views share one mesh list: triangulate and shade it once
   for k, (meshes, caption) in enumerate(panels):
-    tris, colors = _triangles(meshes, max_faces)
+    if id(meshes) not in shaded:
+      shaded[id(meshes)] = _triangles(meshes, max_faces)
+    tris, colors = shaded[id(meshes)]
     lo, hi = tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)
     centre, half = (lo + hi) / 2, (hi - lo).max() / 2 * 1.05
     ax = fig.add_subplot(rows, cols, k + 1, projection="3d")

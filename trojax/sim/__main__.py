@@ -17,33 +17,12 @@ def scene_meshes(hand, desc, scene, T_world_root, q, *, arm_length: float | None
                  table_size: float | None = None) -> list:
   """Hand links, target, obstacles, the environment's parts and the arm proxy as trimeshes;
   `arm_length` / `table_size` (m) shorten the proxy and crop planes (for close-up pictures)."""
-  import jax.numpy as jnp
   import trimesh
 
   from trojax import viz
-  from trojax.hand.model import jit_forward_kinematics
-  from trojax.scene.scene import _env_meshes
   from trojax.sim.build import SimOptions
 
-  T_links = np.asarray(jit_forward_kinematics(hand, jnp.asarray(T_world_root, jnp.float32),
-                                              jnp.asarray(q, jnp.float32)))
-  out = viz.hand_meshes(desc, hand.link_names, T_links)
-
-  def add(m, T, rgba, name):
-    m = m.copy()
-    m.apply_transform(T)
-    m.visual.face_colors = rgba
-    m.metadata["name"] = name
-    out.append(m)
-
-  add(scene.target.mesh, scene.T_world_object, [200, 60, 60, 255], "object")
-  for k, (o, T) in enumerate(zip(scene.obstacles, scene.T_world_obstacles)):
-    add(o.mesh, T, [120, 120, 160, 255], f"obstacle{k}")
-  for k, (m, T) in enumerate(_env_meshes(scene.env)):
-    if table_size is not None and len(m.faces) == 2:  # a plane's rectangle
-      m = m.copy()
-      m.vertices = np.clip(m.vertices, -table_size / 2, table_size / 2)
-    add(m, T, [170, 170, 170, 255], f"env{k}")
+  out = viz.posed_hand_meshes(hand, desc, T_world_root, q) + viz.world_meshes(scene, table_size=table_size)
   if scene.env.kind != "none":
     opt = SimOptions()
     length = opt.arm_length if arm_length is None else arm_length
@@ -51,7 +30,7 @@ def scene_meshes(hand, desc, scene, T_world_root, q, *, arm_length: float | None
     cap = trimesh.creation.capsule(height=length, radius=opt.arm_radius)
     T = T_palm.copy()
     T[:3, 3] = T_palm[:3, 3] - T_palm[:3, 2] * (length / 2 + opt.arm_radius + 0.01)
-    add(cap, T, [90, 90, 90, 120], "arm_proxy")
+    out.append(viz.placed(cap, T, [90, 90, 90, 120], "arm_proxy"))
   return out
 
 

@@ -135,7 +135,7 @@ class MJXEvaluator:
   (trojax.sim.check.reference_check_grasps), which needs no compile: every annotation is a scene
   of its own (its target's resting pose), and an MJX program per annotation would cost minutes.
   After a call, `last` holds per scene with a finite sample what was checked (item index,
-  T_world_root, q, reason; q_closed with eval.close), for trojax.train.report's pictures.
+  T_world_root, q, reason), for trojax.train.report's pictures.
   """
 
   def __init__(self, cfg):
@@ -260,8 +260,7 @@ class MJXEvaluator:
       q_all.append(q[s])
       self.last.append(dict(item=i, T_world_root=T, q=q, reason=np.asarray(rep.reason)))
       if self.close:
-        self.last[-1]["q_closed"] = self.closed(scene, hand, T, q)
-        closed += int(self._reference(scene, hand, T, self.last[-1]["q_closed"]).sum())
+        closed += int(self._reference(scene, hand, T, self.closed(scene, hand, T, q)).sum())
     total = len(self.items) * self.grasps
     out = {"success_rate": succ / total, "grasps": total}
     if self.relax:

@@ -59,14 +59,9 @@ def _description(evaluator, item: int):
 
 
 def _hand_meshes(hand, desc, T_world_root, q, prefix: str) -> list:
-  import jax.numpy as jnp
-
   from trojax import viz
-  from trojax.hand.model import jit_forward_kinematics
 
-  T = np.asarray(jit_forward_kinematics(hand, jnp.asarray(T_world_root, jnp.float32),
-                                        jnp.asarray(q, jnp.float32)))
-  meshes = viz.hand_meshes(desc, hand.link_names, T)
+  meshes = viz.posed_hand_meshes(hand, desc, T_world_root, q)
   for m in meshes:
     m.metadata["name"] = f"{prefix}/{m.metadata['name']}"
   return meshes
@@ -76,7 +71,6 @@ def held_out_pictures(evaluator, out, *, panels: int = 8) -> list[Path]:
   """GLB + PNG per scene of `evaluator.last` (an MJXEvaluator after a call) -> the files written,
   `out/held_out_{k}.glb` and `.png`."""
   from trojax import viz
-  from trojax.sim.__main__ import scene_meshes
   from trojax.sim.check import REASONS
 
   if not evaluator.last:
@@ -87,11 +81,10 @@ def held_out_pictures(evaluator, out, *, panels: int = 8) -> list[Path]:
     desc = _description(evaluator, rec["item"])
     T, q = rec["T_world_root"], rec["q"]
     names = [REASONS[int(r)] for r in rec["reason"]]
-    links = set(hand.link_names) | {"arm_proxy"}  # the arm proxy follows one grasp's palm: left out
-    world = [m for m in scene_meshes(hand, desc, scene, T[0], q[0]) if m.metadata["name"] not in links]
+    world = viz.world_meshes(scene)  # no arm proxy: it would follow one grasp's palm
     hands = [_hand_meshes(hand, desc, T[g], q[g], f"grasp{g:02d}_{names[g]}") for g in range(len(T))]
     files.append(viz.save_glb(world + [m for h in hands for m in h], Path(out) / f"held_out_{k}.glb"))
-    target_mesh = [m for m in world if m.metadata["name"] == "object"]
+    target_mesh = world[:1]  # world_meshes puts the target first
     order = sorted(range(len(T)), key=lambda g: (names[g] != "success", g))[:panels]
     ok = names.count("success")
     files.append(viz.save_png_panels(
