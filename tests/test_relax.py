@@ -132,3 +132,32 @@ def test_workers_give_the_same_grasps_as_one_process(grasp):
       np.testing.assert_array_equal(x, y)
   with pytest.raises(trojax.TrojaxError, match="workers"):
     relax_scenes(hand, jobs, workers=0)
+
+
+def test_for_the_clutter_check_the_wrist_also_backs_off_the_table(grasp):
+  """The box on a table, the hand lowered 16 mm: its lower edge is 5 mm into the table, which the
+  clutter protocol fails at once (penetration_env, 2 mm). Relaxed for the force protocol (the
+  object alone) it stays more than 2 mm in; relaxed for the clutter protocol the wrist rises off
+  the table by about that depth and the table no longer stops the check."""
+  from trojax.sim.check import REASONS
+
+  hand = grasp["hand"]
+  mesh, T_obj, _ = procedural_box_grasp(hand, grasp["desc"])
+  scene = Scene.make(mesh, T_obj, env="table")
+  T = grasp["T"].copy()
+  T[2, 3] -= 0.016
+  q = grasp["q"][None]
+  check = lambda T, q: reference_check_grasps(hand, scene, T, q, protocol="clutter")
+  before = check(T[None], q)
+  assert REASONS[int(before.reason[0])] == "penetration_env" and before.penetration_env[0] > 0.004
+  (Tf, Qf, _), = relax_scenes(hand, [(scene, T[None], q)])
+  assert check(Tf, Qf).penetration_env[0] > 0.002
+  (Tc, Qc, shift), = relax_scenes(hand, [(scene, T[None], q)], protocol="clutter")
+  after = check(Tc, Qc)
+  assert after.penetration_env[0] == 0.0 and REASONS[int(after.reason[0])] != "penetration_env"
+  assert after.penetration_object[0] <= 0.005
+  moved = Tc[0, :3, 3] - T[:3, 3]
+  assert moved[2] > 0.95 * shift[0] and shift[0] > before.penetration_env[0]  # up, off the table
+  np.testing.assert_array_equal(Tc[0, :3, :3], T[:3, :3])
+  with pytest.raises(trojax.TrojaxError, match="protocol"):
+    relax_scenes(hand, [(scene, T[None], q)], protocol="lift")

@@ -15,6 +15,11 @@ against 91-203 ms for the force check, experiments/bench_relax.py), over the che
    the protocol's start moves it) at which no finger is more than MAX_DEPTH into the object.
 2. Back off: at that q's protocol start, the wrist moved along the deepest hand-object contact's
    normal by its depth plus MARGIN, repeated until nothing overlaps (at most ITERATIONS times).
+   With protocol="clutter" (the held-out evaluation's check) the scene's environment counts
+   too: the overlaps of the hand and the arm proxy with the table, walls and obstacles, at the
+   protocol start and at the grasp itself (where that check measures them, failing at 2 mm),
+   are backed off the same way. Opening (1) stays the object's: wider fingers do not lift a palm
+   off a table, they only loosen the grasp.
 A grasp that already starts clean is returned unchanged. Link values come from
 trojax.hand.model.joint_values, as in the check's own C MuJoCo run.
 """
@@ -42,19 +47,20 @@ MARGIN = 5e-4  # m past the deepest overlap (backing off alone held 135 of 237 o
 ITERATIONS = 4
 
 
-def relax_scenes(hand, jobs, *, signs=None, options: SimOptions | None = None,
+def relax_scenes(hand, jobs, *, protocol: str = "force", signs=None, options: SimOptions | None = None,
                  description=None, workers: int = 1,
                  progress: bool = False) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
   """jobs [(scene, T_world_root (G,4,4), q (G,J))] -> per job (T_world_root (G,4,4), q (G,J),
-  shift (G,) m: how far each wrist moved). The scene's object alone counts (the force
-  protocol's scene). workers: processes, as the check's (the same results with any count)."""
+  shift (G,) m: how far each wrist moved). protocol: the check the grasps go to next; "force"
+  counts the scene's object alone (its scene), "clutter" the environment as well.
+  workers: processes, as the check's (the same results with any count)."""
   from tqdm import tqdm
 
   check._check_workers(workers)
   h, prepared = check._hand(hand), []
   for scene, T_world_root, q in jobs:
-    _, T, qs, sg = check._inputs(h, scene, T_world_root, q, "force", signs)
-    sim = build_sim(h, check._description(h, description), scene, "force", options or SimOptions())
+    _, T, qs, sg = check._inputs(h, scene, T_world_root, q, protocol, signs)
+    sim = build_sim(h, check._description(h, description), scene, protocol, options or SimOptions())
     cand = opened(h, qs[:, None], sg, np.asarray(OPENINGS)[:, None])  # (G,K,J): every opening
     prepared.append((sim, T, cand, np.stack([cand, protocol_targets(h, cand, sg)[0]])))
   if not prepared:
@@ -67,7 +73,7 @@ def relax_scenes(hand, jobs, *, signs=None, options: SimOptions | None = None,
     grasp, start = values[lo:lo + n].reshape(both.shape[:-1] + values.shape[-1:])
     lo += n
     host = dataclasses.replace(sim, hand=None, scene=None)  # picklable, no jax
-    geoms = set(map(int, sim.hand_geoms)), set(map(int, sim.object_geoms))
+    geoms = tuple(set(map(int, g)) for g in (sim.hand_geoms, sim.object_geoms, sim.arm_geoms, sim.env_geoms))
     batches.append((host, geoms, T, grasp, start))
   bar = tqdm(total=sum(len(b[2]) for b in batches), desc="relax (C MuJoCo)", disable=not progress)
   picks_per_job = check.per_grasp_rows(_relax, batches, workers, bar)
@@ -89,16 +95,19 @@ def _values(hand, q) -> np.ndarray:
 
 def _relax(sim, geoms, T, values, starts) -> tuple[int, np.ndarray]:
   """One grasp, its links at every opening's grasp (K,L) and protocol start (K,L) -> (the opening
-  picked: the least that leaves every overlap at most MAX_DEPTH, else the widest; (3,) world
-  translation that takes the hand at that start off the object)."""
+  picked: the least that leaves every finger at most MAX_DEPTH into the object, else the widest;
+  (3,) world translation that takes the hand at that start off the object, and, where the sim
+  has one, off the environment at that start and at the grasp)."""
   m = copy.copy(sim.model)
   m.body_quat[sim.root_body] = check._mat_to_quat(T[None, :3, :3])[0]
   d = mujoco.MjData(m)
-  k = next((k for k, v in enumerate(values) if _fits(_overlap(sim, m, d, geoms, v, T[:3, 3]))),
+  k = next((k for k, v in enumerate(values) if _fits(_overlap(sim, m, d, geoms, v, T[:3, 3], env=False))),
            len(values) - 1)
   shift = np.zeros(3)
   for _ in range(ITERATIONS):
     deepest = _overlap(sim, m, d, geoms, starts[k], T[:3, 3] + shift)
+    if len(geoms[3]):  # the grasp's own q, where the clutter check measures the environment
+      deepest = _deeper(deepest, _overlap(sim, m, d, geoms, values[k], T[:3, 3] + shift, obj=False))
     if deepest is None:
       break
     depth, normal = deepest
@@ -110,18 +119,25 @@ def _fits(deepest) -> bool:
   return deepest is None or deepest[0] <= MAX_DEPTH
 
 
-def _overlap(sim, m, d, geoms, values, wrist):
-  """The deepest hand-object overlap with the hand's links at `values` (L,) and the wrist at
-  `wrist` (3,) -> (depth m, unit normal from the object toward the hand), or None."""
-  hand_g, obj_g = geoms
+def _deeper(a, b):
+  return a if b is None or (a is not None and a[0] >= b[0]) else b
+
+
+def _overlap(sim, m, d, geoms, values, wrist, *, obj: bool = True, env: bool = True):
+  """The deepest overlap of the hand with the object (obj) and of the hand or arm proxy with the
+  environment (env), with the hand's links at `values` (L,) and the wrist at `wrist` (3,) ->
+  (depth m, unit normal from the object or environment toward the hand), or None."""
+  hand_g, obj_g, arm_g, env_g = geoms
   m.body_pos[sim.root_body] = wrist
   d.qpos[sim.hand_qpos] = values[sim.hand_links]
   mujoco.mj_forward(m, d)
   best = None
   for c in d.contact[:d.ncon]:
+    if c.dist >= 0:
+      continue
     g1, g2 = int(c.geom1), int(c.geom2)
-    if c.dist < 0 and ((g1 in obj_g and g2 in hand_g) or (g2 in obj_g and g1 in hand_g)):
-      if best is None or -c.dist > best[0]:
+    for other, mine, on in ((obj_g, hand_g, obj), (env_g, hand_g | arm_g, env)):
+      if on and ((g1 in other and g2 in mine) or (g2 in other and g1 in mine)):
         # MuJoCo's contact normal points from geom1 to geom2.
-        best = (-float(c.dist), np.array(c.frame[:3]) * (1.0 if g1 in obj_g else -1.0))
+        best = _deeper(best, (-float(c.dist), np.array(c.frame[:3]) * (1.0 if g1 in other else -1.0)))
   return best

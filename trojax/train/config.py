@@ -51,7 +51,7 @@ class EvalConfig:
   ik_seeds: int = 8  # IK initialisations per grasp (supplementary C)
   data_reference: bool = True  # mjx: also check held-out dataset grasps once (data_success_rate)
   # mjx: relax each sampled grasp as stage 1's are (trojax.sim.relax: fingers opened and the wrist
-  # backed off until it starts clear of the object) before the check; unrelaxed_success_rate
+  # backed off until it starts clear of the object and the environment) before the check; unrelaxed_success_rate
   # reports the grasps as sampled.
   relax: bool = True
   # mjx: also check (in C MuJoCo) the relaxed grasps with each finger then closed from its relaxed

@@ -198,12 +198,13 @@ class MJXEvaluator:
     return T[ok], np.clip(q[ok], hand.lower, hand.upper)
 
   def checked(self, scene, hand, T, q) -> tuple[np.ndarray, np.ndarray]:
-    """The grasps the check runs: relaxed with `eval.relax` (one C MuJoCo process), else as is."""
+    """The grasps the check runs: relaxed with `eval.relax` (one C MuJoCo process), else as is;
+    relaxed for the clutter check they go to, so the wrists also back off the environment."""
     from trojax.sim.relax import relax_scenes
 
     if not self.relax:
       return T, q
-    (T, q, _), = relax_scenes(hand, [(scene, T, q)])
+    (T, q, _), = relax_scenes(hand, [(scene, T, q)], protocol="clutter", options=_eval_sim())
     return T, q
 
   @staticmethod
