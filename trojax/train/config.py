@@ -51,8 +51,8 @@ class EvalConfig:
   ik_seeds: int = 8  # IK initialisations per grasp (supplementary C)
   data_reference: bool = True  # mjx: also check held-out dataset grasps once (data_success_rate)
   # mjx: relax each sampled grasp as stage 1's are (trojax.sim.relax: fingers opened and the wrist
-  # backed off until it starts clear of the object and the environment) before the check; unrelaxed_success_rate
-  # reports the grasps as sampled.
+  # backed off until it starts clear of the object and the environment) before the check;
+  # unrelaxed_success_rate reports the grasps as sampled.
   relax: bool = True
   # mjx: also check (in C MuJoCo) the relaxed grasps with each finger then closed from its relaxed
   # q until it touches the target's hull (trojax.sim.grasps.close_until_contact):
