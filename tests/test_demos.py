@@ -4,30 +4,18 @@ yourdfpy's kinematics of the same URDF, an implementation independent of trojax'
 
 from __future__ import annotations
 
-import io
-import xml.etree.ElementTree as ET
-from pathlib import Path
-
 import numpy as np
 import pytest
 import trimesh
-import yourdfpy
 
 import trojax
 from trojax.hand.__main__ import demo_pose, main as hand_main
-from trojax.hand.description import urdf_for_yourdfpy
 from trojax.hand.features import link_mesh
 from trojax.hand.library import load_description
 from trojax.hand.model import joint_values
 from trojax.sim.__main__ import main as sim_main
 
-
-def _urdf_without_mimic(desc):
-  root = ET.fromstring(urdf_for_yourdfpy(Path(desc.source).read_text()).encode())
-  for j in root.iter("joint"):
-    for el in j.findall("mimic"):
-      j.remove(el)
-  return yourdfpy.URDF.load(io.BytesIO(ET.tostring(root)), build_scene_graph=True, load_meshes=False)
+from hands import yourdfpy_without_mimic
 
 
 @pytest.mark.parametrize("name", ["procedural:4", "allegro"])
@@ -45,7 +33,7 @@ def test_hand_demo_writes_the_posed_hand(name, tmp_path, capsys):
   q = demo_pose(hand, 0.5)
   assert (q >= hand.lower).all() and (q <= hand.upper).all() and np.abs(q - hand.rest).max() > 0.1
   vals = np.asarray(joint_values(hand, q), np.float64)
-  urdf = _urdf_without_mimic(desc)
+  urdf = yourdfpy_without_mimic(desc)
   urdf.update_cfg({j.name: vals[hand.link_names.index(j.child)] for j in desc.joints
                    if j.type != "fixed" and j.name in urdf.actuated_joint_names})
   T_world_root = np.linalg.inv(np.asarray(hand.T_root_palm, np.float64))

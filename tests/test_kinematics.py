@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -11,13 +10,12 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-import yourdfpy
 
 from trojax.hand.description import urdf_for_yourdfpy
 from trojax.hand.library import load_description
 from trojax.hand.model import build_hand, forward_kinematics, joint_values
 
-from hands import ALL as HANDS, DATA, random_configs
+from hands import ALL as HANDS, DATA, random_configs, yourdfpy_without_mimic
 
 
 @pytest.fixture(scope="module", params=HANDS)
@@ -30,19 +28,6 @@ def all_joint_values(desc, hand, q) -> dict[str, float]:
   """Every non-fixed joint's value (mimic expanded) by name, from trojax's expansion."""
   vals = np.asarray(joint_values(hand, q))
   return {j.name: float(vals[hand.link_names.index(j.child)]) for j in desc.joints if j.type != "fixed"}
-
-
-def yourdfpy_without_mimic(desc):
-  """yourdfpy's model of the URDF with <mimic> removed, so every joint takes a value by name.
-
-  yourdfpy does not follow a mimic of a mimic (Inspire's thumb): here it only checks the
-  geometry of the kinematics; the expansion itself is checked against the declarations below.
-  """
-  root = ET.fromstring(urdf_for_yourdfpy(Path(desc.source).read_text()).encode())
-  for j in root.iter("joint"):
-    for el in j.findall("mimic"):
-      j.remove(el)
-  return yourdfpy.URDF.load(io.BytesIO(ET.tostring(root)), build_scene_graph=True, load_meshes=False)
 
 
 def test_matches_yourdfpy(loaded):
