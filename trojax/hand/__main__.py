@@ -52,20 +52,18 @@ def structure(desc, hand) -> str:
 
 def run_demo(name: str, out: Path, amount: float) -> None:
   from trojax.hand.library import load_description, load_hand
-  from trojax.hand.model import jit_forward_kinematics
   from trojax import viz
 
   t0 = time.perf_counter()
   hand = load_hand(name)
   desc, _, _ = load_description(name)
   q = demo_pose(hand, amount)
-  T_world_link = np.asarray(jit_forward_kinematics(hand, np.linalg.inv(hand.T_root_palm), q.astype(np.float32)))
   print(f"hand {hand.name}: {hand.num_links} links, {hand.num_joints} actuated joints, "
         f"{int(hand.features.mask.sum())} graph links  (loaded in {time.perf_counter() - t0:.1f} s)")
   print(f"source: {desc.source}")
   print(structure(desc, hand))
   print("pose (palm frame = world):", ", ".join(f"{n}={v:+.2f}" for n, v in zip(hand.joint_names, q)))
-  meshes = viz.hand_meshes(desc, hand.link_names, T_world_link)
+  meshes = viz.posed_hand_meshes(hand, desc, np.linalg.inv(hand.T_root_palm), q)  # palm frame = world
   safe = hand.name.replace("/", "_").replace(":", "_")
   glb = viz.save_glb(meshes, out / f"{safe}.glb")
   png = viz.save_png(meshes, out / f"{safe}.png", title=f"{hand.name}: rest + {amount:.0%} toward limits")

@@ -73,7 +73,9 @@ def relax_scenes(hand, jobs, *, protocol: str = "force", signs=None, options: Si
     grasp, start = values[lo:lo + n].reshape(both.shape[:-1] + values.shape[-1:])
     lo += n
     host = dataclasses.replace(sim, hand=None, scene=None)  # picklable, no jax
-    geoms = tuple(set(map(int, g)) for g in (sim.hand_geoms, sim.object_geoms, sim.arm_geoms, sim.env_geoms))
+    hand_g, obj_g, arm_g, env_g = (set(map(int, g)) for g in
+                                   (sim.hand_geoms, sim.object_geoms, sim.arm_geoms, sim.env_geoms))
+    geoms = hand_g, obj_g, hand_g | arm_g, env_g  # what meets the object, what meets the environment
     batches.append((host, geoms, T, grasp, start))
   bar = tqdm(total=sum(len(b[2]) for b in batches), desc="relax (C MuJoCo)", disable=not progress)
   picks_per_job = check.per_grasp_rows(_relax, batches, workers, bar)
@@ -127,7 +129,7 @@ def _overlap(sim, m, d, geoms, values, wrist, *, obj: bool = True, env: bool = T
   """The deepest overlap of the hand with the object (obj) and of the hand or arm proxy with the
   environment (env), with the hand's links at `values` (L,) and the wrist at `wrist` (3,) ->
   (depth m, unit normal from the object or environment toward the hand), or None."""
-  hand_g, obj_g, arm_g, env_g = geoms
+  hand_g, obj_g, hand_arm_g, env_g = geoms
   m.body_pos[sim.root_body] = wrist
   d.qpos[sim.hand_qpos] = values[sim.hand_links]
   mujoco.mj_forward(m, d)
@@ -136,7 +138,7 @@ def _overlap(sim, m, d, geoms, values, wrist, *, obj: bool = True, env: bool = T
     if c.dist >= 0:
       continue
     g1, g2 = int(c.geom1), int(c.geom2)
-    for other, mine, on in ((obj_g, hand_g, obj), (env_g, hand_g | arm_g, env)):
+    for other, mine, on in ((obj_g, hand_g, obj), (env_g, hand_arm_g, env)):
       if on and ((g1 in other and g2 in mine) or (g2 in other and g1 in mine)):
         # MuJoCo's contact normal points from geom1 to geom2.
         best = _deeper(best, (-float(c.dist), np.array(c.frame[:3]) * (1.0 if g1 in other else -1.0)))
