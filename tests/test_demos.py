@@ -1,6 +1,10 @@
-"""The README's demo commands: `python -m trojax.hand demo NAME` (posed hand as GLB + PNG) and the
-input errors of `python -m trojax.sim demo`. The hand in the GLB is checked link by link against
-yourdfpy's kinematics of the same URDF, an implementation independent of trojax's."""
+"""The README's demo commands: `python -m trojax.hand demo NAME` (posed hand as GLB + PNG) and
+`python -m trojax.sim demo` (a wrapped box and its controls through both protocols, GLB + PNG), and
+their input errors. The hand in the GLB is checked link by link against yourdfpy's kinematics of
+the same URDF, an implementation independent of trojax's.
+
+The sim demo checks the batch of four that tests/test_sim.py checks (trojax.sim.grasps.
+with_controls, the same models): the run's shared XLA cache compiles its two programs once."""
 
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ from trojax.hand.__main__ import demo_pose, main as hand_main
 from trojax.hand.features import link_mesh
 from trojax.hand.library import load_description
 from trojax.hand.model import joint_values
+from trojax.sim.grasps import CONTROLS, procedural_box_grasp
 from trojax.sim.__main__ import main as sim_main
 
 from hands import yourdfpy_without_mimic
@@ -63,3 +68,47 @@ def test_demo_input_errors_name_the_input_and_write_nothing(tmp_path, capsys):
   assert sim_main(["demo", "--hand", "allegro", "--out", str(out)]) == 2
   assert "procedural" in capsys.readouterr().err
   assert not out.exists()
+
+
+def _demo_rows(printed: str) -> dict[str, list[str]]:
+  """{protocol: [reason of each CONTROLS row]} from the sim demo's printed tables."""
+  rows, protocol = {}, None
+  for line in printed.splitlines():
+    if line.endswith("with compile):"):
+      protocol = line.split()[0]
+      rows[protocol] = []
+    elif protocol and line.startswith("  "):
+      what = next(w for w in CONTROLS if line.strip().startswith(w))
+      rows[protocol].append(line.strip()[len(what):].split()[0])
+  return rows
+
+
+def test_sim_demo_tells_the_grasp_from_its_controls_and_writes_the_scene(tmp_path, capsys):
+  """Both protocols keep the wrapped box and reject the controls for the protocol's reason; the
+  GLB holds every hand link with geometry clear of the table, the box where procedural_box_grasp
+  put it, the table and the arm proxy behind the palm; the PNG is a picture."""
+  assert sim_main(["demo", "--hand", "procedural:1", "--out", str(tmp_path)]) == 0
+  rows = _demo_rows(capsys.readouterr().out)
+  assert rows["force"][:3] == ["success", "displaced", "displaced"], rows
+  assert rows["clutter"] == ["success", "not_lifted", "not_lifted", "penetration_env"], rows
+  hand, desc = trojax.load_hand("procedural:1"), load_description("procedural:1")[0]
+  mesh, T_obj, T_root = procedural_box_grasp(hand, desc)
+  glb = trimesh.load(tmp_path / "procedural_1_grasp.glb", force="scene")
+  placed = {}
+  for node in glb.graph.nodes_geometry:
+    T_node, geom = glb.graph[node]
+    placed[node] = trimesh.transform_points(glb.geometry[geom].vertices, T_node)
+  links = {n for n in hand.link_names if link_mesh(desc, n) is not None}
+  assert set(placed) == links | {"object", "env0", "arm_proxy"}
+  np.testing.assert_allclose(np.sort(placed["object"], 0), np.sort(mesh.copy().apply_transform(T_obj).vertices, 0),
+                             atol=1e-5)
+  assert np.abs(placed["env0"][:, 2]).max() < 1e-9  # the table's top at z = 0
+  assert min(placed[n][:, 2].min() for n in links) > -1e-3  # the grasp shown sits on, not in, it
+  T_palm = T_root @ np.asarray(hand.T_root_palm, np.float64)
+  arm = trimesh.transform_points(placed["arm_proxy"], np.linalg.inv(T_palm))
+  assert arm[:, 2].max() < 0 and np.ptp(arm[:, 2]) > 0.1  # a long capsule behind the palm
+  png = trimesh.util.wrap_as_stream((tmp_path / "procedural_1_grasp.png").read_bytes())
+  import matplotlib.image
+
+  img = matplotlib.image.imread(png)
+  assert img.shape[0] > 200 and img[..., :3].std() > 0.05

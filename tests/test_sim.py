@@ -19,7 +19,7 @@ from trojax.sim import (REASONS, build_sim, check_grasps, closing_signs, diversi
                         reference_check_scenes)
 from trojax.sim.build import fit_primitive
 from trojax.sim.check import (DISPLACED, NOT_LIFTED, PENETRATION_ENV, SUCCESS, MAX_PEN_ENV)
-from trojax.sim.grasps import close_until_contact, procedural_box_grasp
+from trojax.sim.grasps import close_until_contact, procedural_box_grasp, with_controls
 
 from compiles import compile_events, compile_seconds
 
@@ -33,12 +33,9 @@ def setup():
   mesh, T_obj, T_root = procedural_box_grasp(hand, desc)
   single, table = Scene.single(mesh, T_obj), Scene.make(mesh, T_obj, env="table")
   q = close_until_contact(hand, T_root, single)
-  away = T_root.copy()
-  away[:3, 3] -= 0.2 * (T_root @ hand.T_root_palm)[:3, 2]  # 20 cm back along the approach axis
-  sunk = T_root.copy()
-  sunk[2, 3] -= 0.015  # 1.5 cm down: the palm's lower edge goes 3.5 mm into the table
-  T = np.stack([T_root, T_root, away, sunk])
-  Q = np.stack([q, hand.rest, q, q])
+  # The grasp; fingers open; 20 cm back along the approach axis; 1.5 cm down (the palm's lower
+  # edge 3.5 mm into the table).
+  T, Q = with_controls(hand, T_root, q)
   return dict(hand=hand, desc=desc, single=single, table=table, T=T, q=Q)
 
 

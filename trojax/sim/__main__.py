@@ -1,5 +1,6 @@
-"""`python -m trojax.sim demo`: a procedural hand wraps a box on a table; both protocols are run
-and the grasp is written as GLB + PNG (hand, object, table, arm proxy)."""
+"""`python -m trojax.sim demo`: a procedural hand wraps a box on a table; both protocols check the
+grasp and three controls they must reject (fingers open, hand 20 cm back, hand in the table), and
+the grasp is written as GLB + PNG (hand, object, table, arm proxy)."""
 
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ def run_demo(hand_name: str, out: Path) -> None:
   from trojax.hand.library import load_description
   from trojax.scene.scene import Scene
   from trojax.sim.check import check_grasps
-  from trojax.sim.grasps import close_until_contact, procedural_box_grasp
+  from trojax.sim.grasps import CONTROLS, close_until_contact, procedural_box_grasp, with_controls
 
   if not hand_name.startswith("procedural:"):
     raise TrojaxError("demo: the wrapped-box grasp is built for procedural hands (procedural:SEED)")
@@ -49,13 +50,17 @@ def run_demo(hand_name: str, out: Path) -> None:
   table = Scene.make(mesh, T_obj, env="table")
   q = close_until_contact(hand, T_root, table)
   print(f"hand {hand.name}, box {np.round(mesh.extents, 3)} m, {table.target.mass:.3f} kg")
+  # The grasp and the three controls each protocol must reject: what the check tells apart.
+  T4, q4 = with_controls(hand, T_root, q)
   for protocol in ("force", "clutter"):
     t0 = time.perf_counter()
-    rep = check_grasps(hand, table, T_root[None], q[None], protocol=protocol)
-    mm = {k: 1e3 * float(getattr(rep, k)[0]) for k in ("displacement", "penetration_object", "penetration_env")}
-    print(f"{protocol:8s}: {rep.names[int(rep.reason[0])]:18s} displacement {mm['displacement']:.1f} mm, "
-          f"contacts {int(rep.contacts[0])}, penetration object {mm['penetration_object']:.1f} mm, "
-          f"env {mm['penetration_env']:.1f} mm  ({time.perf_counter() - t0:.0f} s with compile)")
+    rep = check_grasps(hand, table, T4, q4, protocol=protocol)
+    print(f"{protocol} protocol ({time.perf_counter() - t0:.0f} s with compile):")
+    for g, what in enumerate(CONTROLS):
+      mm = {k: 1e3 * float(getattr(rep, k)[g]) for k in ("displacement", "penetration_object", "penetration_env")}
+      print(f"  {what:18s} {rep.names[int(rep.reason[g])]:16s} displacement {mm['displacement']:6.1f} mm, "
+            f"contacts {int(rep.contacts[g])}, penetration object {mm['penetration_object']:.1f} mm, "
+            f"env {mm['penetration_env']:.1f} mm")
   safe = hand.name.replace(":", "_")
   glb = viz.save_glb(scene_meshes(hand, desc, table, T_root, q), out / f"{safe}_grasp.glb")
   close_up = scene_meshes(hand, desc, table, T_root, q, arm_length=0.04, table_size=0.16)

@@ -8,6 +8,7 @@
   the object's convex hull (more than `tolerance` inside counts as contact).
 * `approach_grasps`: palms facing the object from random directions, fingers closed until
   contact; for throughput measurements, where what matters is a realistic contact load.
+* `with_controls`: a grasp followed by the three variants the protocols must reject.
 """
 
 from __future__ import annotations
@@ -186,3 +187,19 @@ def procedural_box_grasp(hand, desc, *, margin: float = 0.012):
   T_palm_box = np.eye(4)
   T_palm_box[:3, 3] = centre_palm
   return box(extents), T_world_palm @ T_palm_box, T_world_palm @ np.linalg.inv(hand.T_root_palm)
+
+
+CONTROLS = ("the grasp", "fingers open", "hand 20 cm back", "hand 1.5 cm lower")
+
+
+def with_controls(hand, T_world_root, q) -> tuple[np.ndarray, np.ndarray]:
+  """The grasp and its controls, in the order of CONTROLS -> (T_world_root (4,4,4), q (4,J)): the
+  same wrist pose with the fingers at rest; the grasp 20 cm back along the approach axis (no
+  contact); the grasp 1.5 cm lower (on procedural_box_grasp, the palm's lower edge 3.5 mm into
+  the table). A batch of four, so the demo and the protocol tests compile the same programs."""
+  T_world_root = np.asarray(T_world_root, np.float64)
+  away = T_world_root.copy()
+  away[:3, 3] -= 0.2 * (T_world_root @ hand.T_root_palm)[:3, 2]
+  sunk = T_world_root.copy()
+  sunk[2, 3] -= 0.015
+  return np.stack([T_world_root, T_world_root, away, sunk]), np.stack([q, hand.rest, q, q])
