@@ -4,7 +4,9 @@ their input errors. The hand in the GLB is checked link by link against yourdfpy
 the same URDF, an implementation independent of trojax's.
 
 The sim demo checks the batch of four that tests/test_sim.py checks (trojax.sim.grasps.
-with_controls, the same models): the run's shared XLA cache compiles its two programs once."""
+with_controls, the same models), so the run's shared XLA cache can serve one file's programs to
+the other (measured: the force program is served either way round, the clutter program only when
+the demo compiles it first; docs/BENCHMARKS.md)."""
 
 from __future__ import annotations
 

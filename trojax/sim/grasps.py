@@ -196,7 +196,7 @@ def with_controls(hand, T_world_root, q) -> tuple[np.ndarray, np.ndarray]:
   """The grasp and its controls, in the order of CONTROLS -> (T_world_root (4,4,4), q (4,J)): the
   same wrist pose with the fingers at rest; the grasp 20 cm back along the approach axis (no
   contact); the grasp 1.5 cm lower (on procedural_box_grasp, the palm's lower edge 3.5 mm into
-  the table). A batch of four, so the demo and the protocol tests compile the same programs."""
+  the table). A batch of four: the demo and the protocol tests build the same programs."""
   T_world_root = np.asarray(T_world_root, np.float64)
   away = T_world_root.copy()
   away[:3, 3] -= 0.2 * (T_world_root @ hand.T_root_palm)[:3, 2]
