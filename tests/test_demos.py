@@ -25,6 +25,25 @@ from trojax.sim.__main__ import main as sim_main
 from hands import yourdfpy_without_mimic
 
 
+def _placed_vertices(path) -> dict[str, np.ndarray]:
+  """{GLB node name: its geometry's vertices (N,3) in the world frame} of a saved scene."""
+  glb = trimesh.load(path, force="scene")
+  out = {}
+  for node in glb.graph.nodes_geometry:
+    T_node, geom = glb.graph[node]
+    out[node] = trimesh.transform_points(glb.geometry[geom].vertices, T_node)
+  return out
+
+
+def _assert_picture(path) -> None:
+  """The PNG is a picture of some size with shaded meshes, not a blank or one-colour canvas."""
+  import matplotlib.image
+
+  img = matplotlib.image.imread(trimesh.util.wrap_as_stream(path.read_bytes()))
+  assert img.shape[0] > 200 and img.shape[1] > 200
+  assert img[..., :3].std() > 0.05
+
+
 @pytest.mark.parametrize("name", ["procedural:4", "allegro"])
 def test_hand_demo_writes_the_posed_hand(name, tmp_path, capsys):
   """Every link with geometry is a GLB node whose vertices are the link's shapes placed by
@@ -36,7 +55,7 @@ def test_hand_demo_writes_the_posed_hand(name, tmp_path, capsys):
   desc = load_description(name)[0]
   assert all(j.name in printed for j in desc.joints if j.type != "fixed")
   safe = hand.name.replace(":", "_")
-  glb = trimesh.load(tmp_path / f"{safe}.glb", force="scene")
+  placed = _placed_vertices(tmp_path / f"{safe}.glb")
   q = demo_pose(hand, 0.5)
   assert (q >= hand.lower).all() and (q <= hand.upper).all() and np.abs(q - hand.rest).max() > 0.1
   vals = np.asarray(joint_values(hand, q), np.float64)
@@ -50,17 +69,11 @@ def test_hand_demo_writes_the_posed_hand(name, tmp_path, capsys):
     if ref is None:
       continue
     ref.apply_transform(T_world_root @ urdf.get_transform(link, desc.root))
-    T_node, geom = glb.graph[link]
-    got = trimesh.transform_points(glb.geometry[geom].vertices, T_node)
-    np.testing.assert_allclose(np.sort(got, axis=0), np.sort(ref.vertices, axis=0), atol=2e-5, err_msg=link)
+    np.testing.assert_allclose(np.sort(placed[link], axis=0), np.sort(ref.vertices, axis=0), atol=2e-5,
+                               err_msg=link)
     shown += 1
-  assert shown == len(glb.graph.nodes_geometry) and shown >= 4
-  png = trimesh.util.wrap_as_stream((tmp_path / f"{safe}.png").read_bytes())
-  import matplotlib.image
-
-  img = matplotlib.image.imread(png)
-  assert img.shape[0] > 200 and img.shape[1] > 200
-  assert img[..., :3].std() > 0.05  # shaded meshes, not one colour
+  assert shown == len(placed) and shown >= 4
+  _assert_picture(tmp_path / f"{safe}.png")
 
 
 def test_demo_input_errors_name_the_input_and_write_nothing(tmp_path, capsys):
@@ -95,11 +108,7 @@ def test_sim_demo_tells_the_grasp_from_its_controls_and_writes_the_scene(tmp_pat
   assert rows["clutter"] == ["success", "not_lifted", "not_lifted", "penetration_env"], rows
   hand, desc = trojax.load_hand("procedural:1"), load_description("procedural:1")[0]
   mesh, T_obj, T_root = procedural_box_grasp(hand, desc)
-  glb = trimesh.load(tmp_path / "procedural_1_grasp.glb", force="scene")
-  placed = {}
-  for node in glb.graph.nodes_geometry:
-    T_node, geom = glb.graph[node]
-    placed[node] = trimesh.transform_points(glb.geometry[geom].vertices, T_node)
+  placed = _placed_vertices(tmp_path / "procedural_1_grasp.glb")
   links = {n for n in hand.link_names if link_mesh(desc, n) is not None}
   assert set(placed) == links | {"object", "env0", "arm_proxy"}
   np.testing.assert_allclose(np.sort(placed["object"], 0), np.sort(mesh.copy().apply_transform(T_obj).vertices, 0),
@@ -109,8 +118,4 @@ def test_sim_demo_tells_the_grasp_from_its_controls_and_writes_the_scene(tmp_pat
   T_palm = T_root @ np.asarray(hand.T_root_palm, np.float64)
   arm = trimesh.transform_points(placed["arm_proxy"], np.linalg.inv(T_palm))
   assert arm[:, 2].max() < 0 and np.ptp(arm[:, 2]) > 0.1  # a long capsule behind the palm
-  png = trimesh.util.wrap_as_stream((tmp_path / "procedural_1_grasp.png").read_bytes())
-  import matplotlib.image
-
-  img = matplotlib.image.imread(png)
-  assert img.shape[0] > 200 and img[..., :3].std() > 0.05
+  _assert_picture(tmp_path / "procedural_1_grasp.png")
