@@ -25,3 +25,11 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", os.environ["TROJAX_TEST_XLA_CACHE"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def pytest_make_parametrize_id(config, val, argname):
+  """A hand given by file shows as its file name, not this checkout's absolute path, so test ids
+  are the same on every machine (and `-k anchored.xml` selects it anywhere)."""
+  if isinstance(val, str) and os.sep in val:
+    return os.path.basename(val)
+  return None
