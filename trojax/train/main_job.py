@@ -10,7 +10,8 @@ End to end on a CPU in minutes, every stage real and small:
      printed, with the rates as sampled and closed to contact (trojax.train.evaluate); pictures
      (trojax.train.report): OUT/training.png (loss curves), OUT/held_out_0.glb and .png.
 A tiny run shows the pipeline working end to end and how fast each stage is on this machine; its
-success rate is whatever up to 300 steps on about ten grasps give (4-5 of 16 relaxed, 2026-12-18).
+success rate is whatever up to 300 steps on about ten grasps give (4-5 of 16 relaxed on
+2026-12-18; 0 of 16 relaxed, 0-8 as sampled, on 2026-12-20 and 21).
 What a GPU run is for: the gpu data preset and the 10M model (README).
 """
 
@@ -40,15 +41,39 @@ EVAL_S = 75.0
 
 def _compilation_cache() -> None:
   """XLA's persistent compilation cache under the trojax cache, so a second run of the main job
-  can reuse compiled programs (MJX and PPO programs take tens of seconds each on a CPU)."""
+  can reuse compiled programs (MJX and PPO programs take tens of seconds each on a CPU), in a
+  folder per host CPU (host_tag)."""
   import os
 
   import jax
 
   if jax.config.jax_compilation_cache_dir is None:
     root = os.environ.get("TROJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "trojax"))
-    jax.config.update("jax_compilation_cache_dir", os.path.join(root, "xla"))
+    jax.config.update("jax_compilation_cache_dir", os.path.join(root, "xla", host_tag()))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+
+
+def host_tag(cpuinfo: str | None = None) -> str:
+  """A short name for this host's CPU: its architecture and a hash of its instruction-set flags.
+
+  jax's cache key does not hold the CPU's features, and XLA:CPU (jax 0.9.2) loads a cached program
+  compiled for other features with only an error-level log line ("could lead to SIGILL"), so a
+  cache in a home folder shared by several machines must not be shared between CPUs. The same
+  line also appears for a program this very host compiled (jax-ml/jax#38445: LLVM's tuning flags
+  +prefer-no-gather/scatter are counted as features); that one is harmless."""
+  import hashlib
+  import platform
+
+  if cpuinfo is None:
+    try:
+      with open("/proc/cpuinfo") as f:
+        cpuinfo = f.read()
+    except OSError:  # not Linux: the processor's name is what the platform tells
+      cpuinfo = platform.processor()
+  flags = next((line.split(":", 1)[1] for line in cpuinfo.splitlines()
+                if line.split(":", 1)[0].strip() in ("flags", "Features")), cpuinfo)
+  digest = hashlib.sha256(" ".join(sorted(flags.split())).encode()).hexdigest()[:12]
+  return f"{platform.machine() or 'cpu'}-{digest}"
 
 
 def _sampler_warm(ev_cfg):
