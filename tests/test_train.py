@@ -388,30 +388,3 @@ def test_main_job_summary_is_strict_json_and_says_why_grasps_failed():
   assert "before relaxing: 6.2%)" in summary_line({**metrics, "unrelaxed_success_rate": 1 / 16}, {})
   both = summary_line({**metrics, "unrelaxed_success_rate": 1 / 16, "closed_success_rate": 0.875}, {})
   assert "(as sampled, before relaxing: 6.2%; its fingers closed to contact: 87.5%)" in both
-
-
-def test_main_jobs_compilation_cache_is_kept_apart_per_cpu(tmp_path, monkeypatch):
-  """Programs XLA compiled for one CPU's instruction set can crash another (SIGILL), and jax's cache
-  key does not hold the CPU: the main job's cache folder must differ between CPUs, not between
-  orderings of one CPU's flags, and sit under TROJAX_CACHE."""
-  import platform
-  import subprocess
-  import sys
-
-  from trojax.train.main_job import host_tag
-
-  avx512 = "processor\t: 0\nflags\t\t: fpu sse2 avx avx2 avx512f\nbogomips\t: 4000\n"
-  reordered = "processor\t: 0\nflags\t\t: avx512f avx2 fpu avx sse2\n"
-  no_avx512 = "processor\t: 0\nflags\t\t: fpu sse2 avx avx2\n"
-  arm = "processor\t: 0\nFeatures\t: fp asimd sve\n"
-  tags = {host_tag(t) for t in (avx512, no_avx512, arm)}
-  assert len(tags) == 3 and host_tag(avx512) == host_tag(reordered)
-  assert host_tag(avx512).startswith(platform.machine())
-
-  monkeypatch.setenv("TROJAX_CACHE", str(tmp_path))
-  monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
-  code = ("import jax; from trojax.train.main_job import _compilation_cache, host_tag; "
-          "_compilation_cache(); print(jax.config.jax_compilation_cache_dir); print(host_tag())")
-  out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-  folder, tag = out.stdout.split()
-  assert folder == str(tmp_path / "xla" / tag)

@@ -41,39 +41,17 @@ EVAL_S = 75.0
 
 def _compilation_cache() -> None:
   """XLA's persistent compilation cache under the trojax cache, so a second run of the main job
-  can reuse compiled programs (MJX and PPO programs take tens of seconds each on a CPU), in a
-  folder per host CPU (host_tag)."""
+  can reuse compiled programs (MJX and PPO programs take tens of seconds each on a CPU). One folder
+  serves every CPU: jax's key holds the host's topology, which on a CPU names its target and
+  instruction-set features (jax 0.9.2, 2026-12-21), so another CPU misses rather than loading."""
   import os
 
   import jax
 
   if jax.config.jax_compilation_cache_dir is None:
     root = os.environ.get("TROJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "trojax"))
-    jax.config.update("jax_compilation_cache_dir", os.path.join(root, "xla", host_tag()))
+    jax.config.update("jax_compilation_cache_dir", os.path.join(root, "xla"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
-
-
-def host_tag(cpuinfo: str | None = None) -> str:
-  """A short name for this host's CPU: its architecture and a hash of its instruction-set flags.
-
-  jax's cache key does not hold the CPU's features, and XLA:CPU (jax 0.9.2) loads a cached program
-  compiled for other features with only an error-level log line ("could lead to SIGILL"), so a
-  cache in a home folder shared by several machines must not be shared between CPUs. The same
-  line also appears for a program this very host compiled (jax-ml/jax#38445: LLVM's tuning flags
-  +prefer-no-gather/scatter are counted as features); that one is harmless."""
-  import hashlib
-  import platform
-
-  if cpuinfo is None:
-    try:
-      with open("/proc/cpuinfo") as f:
-        cpuinfo = f.read()
-    except OSError:  # not Linux: the processor's name is what the platform tells
-      cpuinfo = platform.processor()
-  flags = next((line.split(":", 1)[1] for line in cpuinfo.splitlines()
-                if line.split(":", 1)[0].strip() in ("flags", "Features")), cpuinfo)
-  digest = hashlib.sha256(" ".join(sorted(flags.split())).encode()).hexdigest()[:12]
-  return f"{platform.machine() or 'cpu'}-{digest}"
 
 
 def _sampler_warm(ev_cfg):
