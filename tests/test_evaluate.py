@@ -68,14 +68,16 @@ def test_mjx_evaluator_reports_the_datas_own_success_rate(tmp_path):
 
 
 def test_mjx_evaluator_relaxes_and_closes_what_it_checks_and_counts_the_raw_grasps(tmp_path):
-  """With eval.relax the check runs on relaxed grasps: the box grasp pushed 8 mm into the box
-  fails the clutter protocol at once as given (penetration_object), and relaxed it starts clear
-  of the box and is simulated (here the opened fingers then miss the lift: not_lifted); without
-  it the grasps go through as given. Closed to contact again (eval.close) it holds.
+  """With eval.relax the check runs on relaxed grasps where it would reject the sampled ones at
+  once: the box grasp pushed 8 mm into the box fails the clutter protocol at once as given
+  (penetration_object), and relaxed it starts clear of the box and is simulated (here the opened
+  fingers then miss the lift: not_lifted), while a grasp that passes that gate is left as it is, though relax alone would open it;
+  without eval.relax the grasps go through as given. Closed to contact again (eval.close) it holds.
   unrelaxed_success_rate and closed_success_rate are C MuJoCo clutter checks of the sampled
   grasps themselves and of the relaxed ones closed, recomputed here from the same samples."""
   from trojax.sim.check import REASONS, reference_check_grasps
   from trojax.sim.closing import closing_signs
+  from trojax.sim.relax import MAX_DEPTH, relax_scenes
   from trojax.train.evaluate import _eval_sim
 
   g = box_grasp(HAND)
@@ -99,6 +101,20 @@ def test_mjx_evaluator_relaxes_and_closes_what_it_checks_and_counts_the_raw_gras
   assert REASONS[int(after.reason[0])] != "penetration_object"
   assert float(after.penetration_object[0]) < 0.5 * float(before.penetration_object[0])
   assert not np.allclose(T, sunk[None])
+  # Only what the check rejects at once is relaxed. The row's grasp squeezed ~4 mm into the box
+  # holds as given (under the check's 5 mm) though relax alone would open it (over its 3 mm):
+  # beside the sunk grasp it goes to the check exactly as given, and the sunk one as relaxed alone.
+  squeezed = np.clip(g["q"] + 0.05 * closing_signs(hand), hand.lower, hand.upper)
+  rep = reference_check_grasps(hand, scene, g["T_root"][None], squeezed[None], **opts)
+  assert REASONS[int(rep.reason[0])] == "success" and MAX_DEPTH < float(rep.penetration_object[0]) < 0.005
+  (_, q_alone, _), = relax_scenes(hand, [(scene, g["T_root"][None], squeezed[None])], **opts)
+  assert np.abs(q_alone[0] - squeezed).max() > 0.01
+  both_T, both_q = np.stack([sunk, g["T_root"]]), np.stack([g["q"], squeezed])
+  T2, q2 = evaluator.checked(scene, hand, both_T, both_q)
+  np.testing.assert_array_equal(T2[1], g["T_root"])
+  np.testing.assert_array_equal(q2[1], squeezed)
+  np.testing.assert_allclose(T2[0], T[0], atol=1e-12)
+  np.testing.assert_allclose(q2[0], q[0], atol=1e-12)
   # eval.close: each finger closed again from the relaxed q closes it back onto the box, as the
   # row's own q was made (tests/simref.py: close_until_contact from rest), and the grasp holds.
   qc = evaluator.closed(scene, hand, T, q)

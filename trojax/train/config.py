@@ -50,8 +50,9 @@ class EvalConfig:
   grasps: int = 8  # grasps sampled per scene
   ik_seeds: int = 8  # IK initialisations per grasp (supplementary C)
   data_reference: bool = True  # mjx: also check held-out dataset grasps once (data_success_rate)
-  # mjx: relax each sampled grasp as stage 1's are (trojax.sim.relax: fingers opened and the wrist
-  # backed off until it starts clear of the object and the environment) before the check;
+  # mjx: relax each sampled grasp that the check would reject at once for penetration, as stage
+  # 1's are (trojax.sim.relax: fingers opened and the wrist backed off until it starts clear of
+  # the object and the environment), before the check; the others go as sampled.
   # unrelaxed_success_rate reports the grasps as sampled.
   relax: bool = True
   # mjx: also check (in C MuJoCo) the relaxed grasps with each finger then closed from its relaxed

@@ -197,14 +197,27 @@ class MJXEvaluator:
     ok = np.all(np.isfinite(T), axis=(1, 2)) & np.all(np.isfinite(q), axis=1)
     return T[ok], np.clip(q[ok], hand.lower, hand.upper)
 
-  def checked(self, scene, hand, T, q) -> tuple[np.ndarray, np.ndarray]:
-    """The grasps the check runs: relaxed with `eval.relax` (one C MuJoCo process), else as is;
-    relaxed for the clutter check they go to, so the wrists also back off the environment."""
+  def checked(self, scene, hand, T, q, reason=None) -> tuple[np.ndarray, np.ndarray]:
+    """The grasps the check runs. With `eval.relax`, those the clutter check rejects at once as
+    sampled (penetration of the object or the environment; `reason` (G,): the C MuJoCo check's
+    reasons for T, q, computed here when not given) are relaxed for that check (one C MuJoCo
+    process: fingers opened, the wrist backed off the object and the environment); the others go
+    as sampled. Relaxing a grasp the check would simulate anyway only loosens it: relaxed whole,
+    the main job's 8 of 16 held-out grasps that held as sampled all failed by not_lifted
+    (2026-12-21). Without `eval.relax`, every grasp goes as sampled."""
+    from trojax.sim.check import PENETRATION_ENV, PENETRATION_OBJECT
     from trojax.sim.relax import relax_scenes
 
     if not self.relax:
       return T, q
-    (T, q, _), = relax_scenes(hand, [(scene, T, q)], protocol="clutter", options=_eval_sim())
+    if reason is None:
+      reason = self._reference(scene, hand, T, q).reason
+    bad = np.isin(np.asarray(reason), (PENETRATION_ENV, PENETRATION_OBJECT))
+    if not bad.any():
+      return T, q
+    (Tr, qr, _), = relax_scenes(hand, [(scene, T[bad], q[bad])], protocol="clutter", options=_eval_sim())
+    T, q = T.copy(), q.copy()
+    T[bad], q[bad] = Tr, qr
     return T, q
 
   @staticmethod
@@ -225,15 +238,14 @@ class MJXEvaluator:
                         batch_size=self.grasps)
 
   @staticmethod
-  def _reference(scene, hand, T, q) -> np.ndarray:
-    """(G,) success of the same protocol and options in C MuJoCo (no compile)."""
+  def _reference(scene, hand, T, q):
+    """The GraspReport of the same protocol and options in C MuJoCo (no compile)."""
     from trojax.sim.check import reference_check_grasps
 
-    return np.asarray(reference_check_grasps(hand, scene, T, q, protocol="clutter",
-                                             options=_eval_sim()).success)
+    return reference_check_grasps(hand, scene, T, q, protocol="clutter", options=_eval_sim())
 
   def _data_success_rate(self) -> float:
-    ok = [bool(self._reference(a.scene(), a.hand_model(), a.T_world_root[None], a.q[None])[0])
+    ok = [bool(self._reference(a.scene(), a.hand_model(), a.T_world_root[None], a.q[None]).success[0])
           for a in self.references]
     return float(np.mean(ok))
 
@@ -251,8 +263,9 @@ class MJXEvaluator:
       if not len(T):
         continue
       if self.relax:
-        raw += int(self._reference(scene, hand, T, q).sum())
-      T, q = self.checked(scene, hand, T, q)
+        before = self._reference(scene, hand, T, q)
+        raw += int(np.asarray(before.success).sum())
+        T, q = self.checked(scene, hand, T, q, reason=before.reason)
       rep = self._check(scene, hand, T, q)
       s = np.asarray(rep.success)
       succ += int(s.sum())
@@ -261,7 +274,7 @@ class MJXEvaluator:
       q_all.append(q[s])
       self.last.append(dict(item=i, T_world_root=T, q=q, reason=np.asarray(rep.reason)))
       if self.close:
-        closed += int(self._reference(scene, hand, T, self.closed(scene, hand, T, q)).sum())
+        closed += int(np.asarray(self._reference(scene, hand, T, self.closed(scene, hand, T, q)).success).sum())
     total = len(self.items) * self.grasps
     out = {"success_rate": succ / total, "grasps": total}
     if self.relax:
