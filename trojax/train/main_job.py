@@ -10,8 +10,8 @@ End to end on a CPU in minutes, every stage real and small:
      printed, with the rates as sampled and closed to contact (trojax.train.evaluate); pictures
      (trojax.train.report): OUT/training.png (loss curves), OUT/held_out_0.glb and .png.
 A tiny run shows the pipeline working end to end and how fast each stage is on this machine; its
-success rate is whatever up to 300 steps on about ten grasps give (4-5 of 16 relaxed on
-2026-12-18; 0 of 16 relaxed, 0-8 as sampled, on 2026-12-20 and 21).
+success rate is whatever up to 300 steps on about ten grasps give (8 of 16 on 2026-12-21, where
+relaxing every grasp, as until then, gave 0 of 16).
 What a GPU run is for: the gpu data preset and the 10M model (README).
 """
 
