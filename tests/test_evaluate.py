@@ -71,8 +71,9 @@ def test_mjx_evaluator_relaxes_and_closes_what_it_checks_and_counts_the_raw_gras
   """With eval.relax the check runs on relaxed grasps where it would reject the sampled ones at
   once: the box grasp pushed 8 mm into the box fails the clutter protocol at once as given
   (penetration_object), and relaxed it starts clear of the box and is simulated (here the opened
-  fingers then miss the lift: not_lifted), while a grasp that passes that gate is left as it is, though relax alone would open it;
-  without eval.relax the grasps go through as given. Closed to contact again (eval.close) it holds.
+  fingers then miss the lift: not_lifted), while a grasp that passes that gate is left as it is,
+  though relax alone would open it; without eval.relax the grasps go through as given. Closed to
+  contact again (eval.close) it holds.
   unrelaxed_success_rate and closed_success_rate are C MuJoCo clutter checks of the sampled
   grasps themselves and of the relaxed ones closed, recomputed here from the same samples."""
   from trojax.sim.check import REASONS, reference_check_grasps

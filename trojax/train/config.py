@@ -55,7 +55,7 @@ class EvalConfig:
   # the object and the environment), before the check; the others go as sampled.
   # unrelaxed_success_rate reports the grasps as sampled.
   relax: bool = True
-  # mjx: also check (in C MuJoCo) the relaxed grasps with each finger then closed from its relaxed
+  # mjx: also check (in C MuJoCo) the checked grasps with each finger then closed from its checked
   # q until it touches the target's hull (trojax.sim.grasps.close_until_contact):
   # closed_success_rate, the model's wrist poses under a simple grasp controller (its q replaced).
   close: bool = True

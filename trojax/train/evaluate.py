@@ -122,10 +122,9 @@ class MJXEvaluator:
   scene has two), the failure reasons, and `data_success_rate`: the same protocol and options on
   the first scenes x grasps held-out annotations, each in its own scene (computed once;
   eval.data_reference), the rate a model that reproduced its data would reach. With `eval.relax`
-  each sampled grasp is relaxed first (trojax.sim.relax, as stage 1 relaxes its own: most
-  samples of a small model start a few mm inside the object, which the clutter protocol fails at
-  once), and `unrelaxed_success_rate` is the same protocol on the grasps as sampled, in C
-  MuJoCo. With `eval.close`, `closed_success_rate` checks the same wrists, in C MuJoCo, with
+  `unrelaxed_success_rate` is the same protocol on the grasps as sampled, in C MuJoCo, and those
+  it rejects at once for penetration are relaxed before the MJX check (trojax.sim.relax, as
+  stage 1 relaxes its own; `checked`). With `eval.close`, `closed_success_rate` checks the same wrists, in C MuJoCo, with
   each finger closed from the checked q until it touches the target's hull: the model's wrist
   poses under a simple grasp controller that replaces its q (an untrained model's wrists get
   nothing from it, docs/BENCHMARKS.md). Each sampled scene compiles its own simulation once;
