@@ -124,10 +124,10 @@ class MJXEvaluator:
   eval.data_reference), the rate a model that reproduced its data would reach. With `eval.relax`
   `unrelaxed_success_rate` is the same protocol on the grasps as sampled, in C MuJoCo, and those
   it rejects at once for penetration are relaxed before the MJX check (trojax.sim.relax, as
-  stage 1 relaxes its own; `checked`). With `eval.close`, `closed_success_rate` checks the same wrists, in C MuJoCo, with
-  each finger closed from the checked q until it touches the target's hull: the model's wrist
-  poses under a simple grasp controller that replaces its q (an untrained model's wrists get
-  nothing from it, docs/BENCHMARKS.md). Each sampled scene compiles its own simulation once;
+  stage 1 relaxes its own; `checked`). With `eval.close`, `closed_success_rate` checks the same
+  wrists, in C MuJoCo, with each finger closed from the checked q until it touches the target's
+  hull: the model's wrist poses under a simple grasp controller that replaces its q (an untrained
+  model's wrists get nothing from it, docs/BENCHMARKS.md). Each sampled scene compiles its own simulation once;
   later evaluations reuse it, and `start_warm(params)` compiles them (and the sampler) in a
   thread while training runs, which the first evaluation waits for (the training loop starts it;
   on a CPU one scene's MJX compile takes ~105 s). The reference runs in C MuJoCo
@@ -273,7 +273,8 @@ class MJXEvaluator:
       q_all.append(q[s])
       self.last.append(dict(item=i, T_world_root=T, q=q, reason=np.asarray(rep.reason)))
       if self.close:
-        closed += int(np.asarray(self._reference(scene, hand, T, self.closed(scene, hand, T, q)).success).sum())
+        shut = self._reference(scene, hand, T, self.closed(scene, hand, T, q))
+        closed += int(np.asarray(shut.success).sum())
     total = len(self.items) * self.grasps
     out = {"success_rate": succ / total, "grasps": total}
     if self.relax:
