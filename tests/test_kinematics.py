@@ -24,10 +24,12 @@ def loaded(request):
   return desc, build_hand(desc, rest=rest, T_root_palm=T_root_palm)
 
 
-def all_joint_values(desc, hand, q) -> dict[str, float]:
-  """Every non-fixed joint's value (mimic expanded) by name, from trojax's expansion."""
-  vals = np.asarray(joint_values(hand, q))
-  return {j.name: float(vals[hand.link_names.index(j.child)]) for j in desc.joints if j.type != "fixed"}
+def all_joint_values(desc, hand, q) -> list[dict[str, float]]:
+  """Every non-fixed joint's value (mimic expanded) by name, from trojax's expansion, for each
+  row of q (B, J). One jitted call for the batch: op by op, 100 configs cost seconds a hand."""
+  vals = np.asarray(jax.jit(jax.vmap(joint_values, in_axes=(None, 0)))(hand, jnp.atleast_2d(q)))
+  col = {j.name: hand.link_names.index(j.child) for j in desc.joints if j.type != "fixed"}
+  return [{n: float(row[i]) for n, i in col.items()} for row in vals]
 
 
 def test_matches_yourdfpy(loaded):
@@ -36,22 +38,21 @@ def test_matches_yourdfpy(loaded):
     return  # MJCF: yourdfpy reads no MJCF; MuJoCo's kinematics are the reference below
   urdf = yourdfpy_without_mimic(desc)
   T_world_root, q = random_configs(hand, 100)
-  fk = jax.jit(jax.vmap(forward_kinematics, in_axes=(None, 0, 0)))(hand, T_world_root, q)
-  for b in range(100):
-    vals = all_joint_values(desc, hand, q[b])
+  # On the host once: indexing a device array per link and config dispatches a program each time.
+  fk = np.asarray(jax.jit(jax.vmap(forward_kinematics, in_axes=(None, 0, 0)))(hand, T_world_root, q))
+  for b, vals in enumerate(all_joint_values(desc, hand, q)):
     urdf.update_cfg({n: vals[n] for n in urdf.actuated_joint_names if n in vals})
     for i, link in enumerate(hand.link_names):
       ref = np.asarray(T_world_root[b]) @ urdf.get_transform(link, desc.root)
-      assert np.abs(np.asarray(fk[b, i, :3, 3]) - ref[:3, 3]).max() < 1e-6, (link, b)
-      assert rotation_error(np.asarray(fk[b, i, :3, :3]), ref[:3, :3]) < 1e-6, (link, b)
+      assert np.abs(fk[b, i, :3, 3] - ref[:3, 3]).max() < 1e-6, (link, b)
+      assert rotation_error(fk[b, i, :3, :3], ref[:3, :3]) < 1e-6, (link, b)
 
 
 def test_mimic_expansion_follows_declarations(loaded):
   """Every mimic joint's value equals multiplier * (its declared source's value) + offset."""
   desc, hand = loaded
   _, q = random_configs(hand, 5, seed=3)
-  for b in range(5):
-    vals = all_joint_values(desc, hand, q[b])
+  for b, vals in enumerate(all_joint_values(desc, hand, q)):
     for j in desc.joints:
       if j.mimic is not None:
         assert vals[j.name] == pytest.approx(j.mimic.multiplier * vals[j.mimic.source] + j.mimic.offset,
@@ -111,9 +112,8 @@ def test_matches_mujoco(loaded):
   root_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, desc.root)
   if root_body < 0:  # MuJoCo's URDF import names the root after the robot in some versions
     pytest.fail(f"MuJoCo has no body named {desc.root!r}")
-  fk = jax.jit(jax.vmap(forward_kinematics, in_axes=(None, None, 0)))(hand, jnp.eye(4), q)
-  for b in range(100):
-    vals = all_joint_values(desc, hand, q[b])
+  fk = np.asarray(jax.jit(jax.vmap(forward_kinematics, in_axes=(None, None, 0)))(hand, jnp.eye(4), q))
+  for b, vals in enumerate(all_joint_values(desc, hand, q)):
     for name, v in vals.items():
       jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
       d.qpos[m.jnt_qposadr[jid]] = v
@@ -126,8 +126,8 @@ def test_matches_mujoco(loaded):
       T = np.eye(4)
       T[:3, :3], T[:3, 3] = d.xmat[bid].reshape(3, 3), d.xpos[bid]
       ref = T_root_world @ T
-      assert np.abs(np.asarray(fk[b, i, :3, 3]) - ref[:3, 3]).max() < 1e-6, (link, b)
-      assert rotation_error(np.asarray(fk[b, i, :3, :3]), ref[:3, :3]) < 1e-6, (link, b)
+      assert np.abs(fk[b, i, :3, 3] - ref[:3, 3]).max() < 1e-6, (link, b)
+      assert rotation_error(fk[b, i, :3, :3], ref[:3, :3]) < 1e-6, (link, b)
 
 
 def test_jit_equals_eager_and_batches(loaded):
@@ -162,10 +162,10 @@ def test_mimic_joints_follow_source():
   desc, _, _ = load_description(str(DATA / "mimic_prismatic.urdf"))
   hand = build_hand(desc)
   assert hand.joint_names == ("j1", "j3")  # j2 mimics j1 and is not actuated
-  vals = all_joint_values(desc, hand, jnp.array([0.4, 0.01]))
+  vals, = all_joint_values(desc, hand, jnp.array([0.4, 0.01]))
   assert vals["j2"] == pytest.approx(0.7 * 0.4 + 0.1)
   mj, _, _ = load_description(str(DATA / "anchored.xml"))
   hand = build_hand(mj)
   assert hand.joint_names == ("a1", "slide")
-  vals = all_joint_values(mj, hand, jnp.array([0.5, 0.01]))
+  vals, = all_joint_values(mj, hand, jnp.array([0.5, 0.01]))
   assert vals["a2"] == pytest.approx(0.1 + 0.8 * 0.5)
