@@ -13,7 +13,8 @@ import pytest
 
 from trojax.hand.description import urdf_for_yourdfpy
 from trojax.hand.library import load_description
-from trojax.hand.model import build_hand, forward_kinematics, joint_values
+from trojax.hand.model import (batch_forward_kinematics as batch_fk, build_hand, forward_kinematics,
+                               joint_values)
 
 from hands import ALL as HANDS, DATA, random_configs, yourdfpy_without_mimic
 
@@ -39,7 +40,7 @@ def test_matches_yourdfpy(loaded):
   urdf = yourdfpy_without_mimic(desc)
   T_world_root, q = random_configs(hand, 100)
   # On the host once: indexing a device array per link and config dispatches a program each time.
-  fk = np.asarray(jax.jit(jax.vmap(forward_kinematics, in_axes=(None, 0, 0)))(hand, T_world_root, q))
+  fk = np.asarray(batch_fk(hand, T_world_root, q))
   for b, vals in enumerate(all_joint_values(desc, hand, q)):
     urdf.update_cfg({n: vals[n] for n in urdf.actuated_joint_names if n in vals})
     for i, link in enumerate(hand.link_names):
@@ -134,7 +135,7 @@ def test_jit_equals_eager_and_batches(loaded):
   _, hand = loaded
   T, q = random_configs(hand, 4, seed=2)
   eager = np.stack([np.asarray(forward_kinematics(hand, T[b], q[b])) for b in range(4)])
-  jitted = np.asarray(jax.jit(jax.vmap(forward_kinematics, in_axes=(None, 0, 0)))(hand, T, q))
+  jitted = np.asarray(batch_fk(hand, T, q))
   np.testing.assert_allclose(jitted, eager, atol=1e-12)
 
 

@@ -127,10 +127,10 @@ class MJXEvaluator:
   stage 1 relaxes its own; `checked`). With `eval.close`, `closed_success_rate` checks the same
   wrists, in C MuJoCo, with each finger closed from the checked q until it touches the target's
   hull: the model's wrist poses under a simple grasp controller that replaces its q (an untrained
-  model's wrists get nothing from it, docs/BENCHMARKS.md). Each sampled scene compiles its own simulation once;
-  later evaluations reuse it, and `start_warm(params)` compiles them (and the sampler) in a
-  thread while training runs, which the first evaluation waits for (the training loop starts it;
-  on a CPU one scene's MJX compile takes ~105 s). The reference runs in C MuJoCo
+  model's wrists get nothing from it, docs/BENCHMARKS.md). Each sampled scene compiles its own
+  simulation once; later evaluations reuse it, and `start_warm(params)` compiles them (and the
+  sampler) in a thread while training runs, which the first evaluation waits for (the training
+  loop starts it; on a CPU one scene's MJX compile takes ~105 s). The reference runs in C MuJoCo
   (trojax.sim.check.reference_check_grasps), which needs no compile: every annotation is a scene
   of its own (its target's resting pose), and an MJX program per annotation would cost minutes.
   After a call, `last` holds per scene with a finite sample what was checked (item index,
