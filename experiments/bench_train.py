@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -48,8 +49,10 @@ def _size(path: Path) -> int:
 
 def main(argv=None) -> int:
   from trojax.model.presets import presets as model_presets
-  from trojax.train import checkpoint, config as config_lib
+  from trojax.train import checkpoint, config as config_lib, xla
   from trojax.train.loop import train
+
+  xla.use_training_flags()  # as `python -m trojax.train` runs; before the first JAX computation
 
   p = argparse.ArgumentParser()
   p.add_argument("--preset", default="10M")
@@ -95,7 +98,7 @@ def main(argv=None) -> int:
           ["wall s (both stages, compile and evaluation included)", f"{wall:.0f}"],
           ["samples/s (median)", f"{sps:.1f}"], [f"FLOPs/sample (3 x {n_t} forwards)", f"{fl:.3g}"],
           ["achieved TFLOP/s", f"{achieved / 1e12:.2f}"], ["fraction of bf16 peak", f"{achieved / PEAK:.2%}"],
-          ["loss first -> last", f"{losses[0]} -> {losses[-1]}"]]
+          ["loss first -> last", f"{losses[0]} -> {losses[-1]}"], ["XLA_FLAGS", os.environ["XLA_FLAGS"]]]
   for e in _records(out / "diffusion", "eval"):
     div = "n/a: fewer than 2 successes in a scene" if e.get("diversity") is None else f"{e['diversity']:.4g}"
     ref = "" if e.get("data_success_rate") is None else f", the scenes' own data {e['data_success_rate']:.3f}"

@@ -5,8 +5,9 @@
 # DATA_S / TRAIN_S / EXPORT_S: seconds each part may take (defaults fill the 10-min command limit;
 # pass less when the session has less device time left). Data and training each keep ~85 s for
 # start-up and their record; EXPORT_S is bench_export's (three exports, loss, sampling, C check).
-# TYPES: grasp types (power,precision; stage 1 takes ~100 s a type before any stage 2 starts).
-DATA_S=${DATA_S:-285} TRAIN_S=${TRAIN_S:-215} TYPES=${TYPES:-power,precision}
+# TYPES: grasp types (default power, the committed dataset's: a folder resumes only under the types
+# that started it; stage 1 takes ~100 s a type before any stage 2 starts).
+DATA_S=${DATA_S:-285} TRAIN_S=${TRAIN_S:-215} TYPES=${TYPES:-power}
 # The data parent process only watches its 4 workers: it must not preallocate the GPU they share.
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 . experiments/device/env.sh

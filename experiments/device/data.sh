@@ -6,7 +6,7 @@
 # DATA_S: seconds the generation may take (the default fills the limit); ~120 s go to start-up.
 # ITERS: PPO iterations per policy (8: the 2026-12-17 H200 run); TYPES: grasp types (a folder
 # resumes only under the types that started it).
-DATA_S=${DATA_S:-540} TYPES=${TYPES:-power,precision}
+DATA_S=${DATA_S:-540} TYPES=${TYPES:-power}
 # The parent process only watches its 4 workers: it must not preallocate the GPU they share.
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 . experiments/device/env.sh

@@ -25,3 +25,6 @@ if [ ! -f /tmp/site/.done ]; then
   touch /tmp/site/.done
 fi
 export PYTHONPATH=/tmp/site:$PWD TROJAX_CACHE=$PWD/.gpucache JAX_COMPILATION_CACHE_DIR=/tmp/xla PYTHONUNBUFFERED=1
+# The GPU dataset so far (issue 5; stage 1 done for 4 hands x 50 objects, power grasps), committed
+# so that a later session resumes it at stages 2-3; copy a run's $OUT/gpu_data.tgz back over it.
+[ -d runs/gpu ] || [ ! -f experiments/device/gpu_data.tgz ] || tar xzf experiments/device/gpu_data.tgz

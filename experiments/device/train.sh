@@ -2,13 +2,12 @@
 # Expects the Python 3.12 wheels trojax needs beyond the image's jax under .whl/ and the
 # library hands' cached assets under .gpucache/assets/ (TROJAX_CACHE), both carried (ignored).
 # GPU training run (issue 7), on the dataset data.sh left on the same warm machine (runs/gpu),
-# or on the gpu_data.tgz it returned, carried; then the 4096-grasp elliptic force check (issue 4).
+# or on experiments/device/gpu_data.tgz (env.sh unpacks it); then the 4096-grasp elliptic force check (issue 4).
 # TRAIN_S / SIM_S: seconds the training and the force check may take (defaults fill the limit;
 # SIM_S=0 skips the check).
 TRAIN_S=${TRAIN_S:-420} SIM_S=${SIM_S:-100}
-[ -d runs/gpu ] || [ ! -f gpu_data.tgz ] || tar xzf gpu_data.tgz
-[ -d runs/gpu ] || { echo "no runs/gpu here (a fresh machine) and no gpu_data.tgz carried"; exit 3; }
 . experiments/device/env.sh
+[ -d runs/gpu ] || { echo "no runs/gpu here and no experiments/device/gpu_data.tgz"; exit 3; }
 date; python3 -c "
 import trojax.data as d; ds = d.load('runs/gpu', partial=True); print(len(ds), 'annotations', sorted(set(h for h, _ in ds.hands)), len(set(ds.objects)), 'objects')"
 TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 --vqvae-steps 300 --time-limit $((TRAIN_S - 130)) --eval-every 4000 --eval-scenes 1 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export > $OUT/train.log 2>&1

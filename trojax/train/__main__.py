@@ -36,9 +36,10 @@ def _parser(presets, stages) -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-  from trojax.train import shard
+  from trojax.train import shard, xla
 
   shard.initialize_distributed()  # before any other JAX call
+  xla.use_training_flags()  # before the backend starts: XLA reads XLA_FLAGS once
   from trojax.errors import TrojaxError
   from trojax.train import config as config_lib
   from trojax.train.loop import train
