@@ -106,6 +106,8 @@ def main(argv=None) -> int:
     also = "".join(f"; {label} {e[k]:.3f}" for k, label in [("unrelaxed_success_rate", "as sampled"),
                                                           ("closed_success_rate", "closed to contact")]
                    if e.get(k) is not None)
+    per_hand = [(k[len("success_rate_"):], v) for k, v in e.items() if k.startswith("success_rate_")]
+    also += "".join(f"; {hand} {v:.3f}" for hand, v in per_hand)
     rows.append([f"held-out success @ step {e['step']}",
                  f"{e['success_rate']:.3f} of {e['grasps']} (diversity {div}{ref}{also}; failures: "
                  f"{fails or 'none'}; {e.get('eval_s', float('nan')):.0f} s)"])

@@ -160,3 +160,28 @@ def test_main_jobs_sampler_warm_up_compiles_what_the_evaluation_samples(tmp_path
     jax.block_until_ready(grasps.q)
   assert compile_seconds(events) < 0.5, events
   assert grasps.q.shape == (3, hand.num_joints)
+
+
+def test_first_scenes_take_the_hands_in_turn():
+  """A dataset lists each hand's rows together; the evaluated scenes must not all be the first
+  hand's. Rows: 3 of hand a (scenes 0, 0, 1), then hand b (2, 3), then hand a again with other
+  parameters (4)."""
+  from types import SimpleNamespace as Row
+
+  from trojax.train.evaluate import first_scenes, hands_in_turn
+
+  rows = [Row(hand="a", hand_params="", scene_id=s) for s in (0, 0, 1)]
+  rows += [Row(hand="b", hand_params="", scene_id=s) for s in (2, 3)] + [Row(hand="a", hand_params="x", scene_id=4)]
+  assert [r.scene_id for r in first_scenes(rows, 3)] == [0, 2, 4]
+  assert [r.scene_id for r in first_scenes(rows, 9)] == [0, 2, 4, 1, 3]
+  assert first_scenes(rows, 3)[0] is rows[0]  # a scene's first row
+  one_hand = [Row(hand="a", hand_params="", scene_id=s) for s in (5, 5, 6, 7)]
+  assert [r.scene_id for r in first_scenes(one_hand, 2)] == [5, 6]  # as before: the first scenes
+  assert sorted(map(id, hands_in_turn(rows))) == sorted(map(id, rows))  # a reordering, nothing lost
+
+
+def test_rates_by_hand():
+  from trojax.train.evaluate import rates_by_hand
+
+  assert rates_by_hand(["a", "b", "a"], [4, 0, 2], grasps=8) == {"success_rate_a": 6 / 16, "success_rate_b": 0.0}
+  assert rates_by_hand(["a", "a"], [4, 2], grasps=8) == {}  # one hand: success_rate says it all

@@ -13,6 +13,7 @@ object, and the spread of the wrist positions (a crude diversity).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import threading
 from typing import Callable, Protocol
 
@@ -103,34 +104,58 @@ def _eval_sim():
 
 
 def first_scenes(held, n: int) -> list:
-  """The first annotation of each of the first `n` distinct scenes of a dataset view."""
+  """The first annotation of each of `n` distinct scenes of a dataset view, one hand at a time in
+  turn: a dataset lists each hand's annotations together, and the first scenes of a four-hand
+  held-out view were all Allegro's, a hand with no training rows there (docs/BENCHMARKS.md,
+  2026-12-21). With one hand these are the view's first `n` distinct scenes."""
   scenes: dict[int, object] = {}
   for i in range(len(held)):
-    if len(scenes) == n:
-      break
     scenes.setdefault(held[i].scene_id, held[i])
-  return list(scenes.values())
+  return hands_in_turn(list(scenes.values()))[:n]
+
+
+def hands_in_turn(annotations: list) -> list:
+  """`annotations` reordered to take one of each (hand, hand_params) in turn, each hand's in order."""
+  groups: dict[tuple[str, str], list] = {}
+  for a in annotations:
+    groups.setdefault((a.hand, a.hand_params), []).append(a)
+  rows = itertools.zip_longest(*groups.values())
+  return [a for row in rows for a in row if a is not None]
+
+
+def rates_by_hand(names: list[str], successes: list[int], grasps: int) -> dict[str, float]:
+  """`success_rate_<hand>` of each hand over its scenes (scene i: hand `names[i]`, `successes[i]`
+  of `grasps`), when there are several hands: a hand the training never saw then shows apart."""
+  if len(set(names)) < 2:
+    return {}
+  out = {}
+  for n in dict.fromkeys(names):
+    mine = [c for m, c in zip(names, successes) if m == n]
+    out[f"success_rate_{n}"] = sum(mine) / (len(mine) * grasps)
+  return out
 
 
 class MJXEvaluator:
   """Held-out objects of the dataset (`data.dir`): sample grasps, retarget, check in MJX.
 
   Takes up to `eval.scenes` annotations of held-out target objects (trojax.train.data.split),
-  one per scene, rebuilds each scene, samples `eval.grasps` grasps with `trojax.sample` and runs
-  the clutter protocol (trojax.sim.check): success rate over all grasps, T(R,O)'s diversity
-  (trojax.sim.metrics.diversity_std) over each scene's successful ones, averaged (NaN when no
-  scene has two), the failure reasons, and `data_success_rate`: the same protocol and options on
-  the first scenes x grasps held-out annotations, each in its own scene (computed once;
-  eval.data_reference), the rate a model that reproduced its data would reach. With `eval.relax`
-  `unrelaxed_success_rate` is the same protocol on the grasps as sampled, in C MuJoCo, and those
-  it rejects at once for penetration are relaxed before the MJX check (trojax.sim.relax, as
-  stage 1 relaxes its own; `checked`). With `eval.close`, `closed_success_rate` checks the same
-  wrists, in C MuJoCo, with each finger closed from the checked q until it touches the target's
-  hull: the model's wrist poses under a simple grasp controller that replaces its q (an untrained
-  model's wrists get nothing from it, docs/BENCHMARKS.md). Each sampled scene compiles its own
-  simulation once; later evaluations reuse it, and `start_warm(params)` compiles them (and the
-  sampler) in a thread while training runs, which the first evaluation waits for (the training
-  loop starts it; on a CPU one scene's MJX compile takes ~105 s). The reference runs in C MuJoCo
+  one per scene and the hands in turn (`first_scenes`), rebuilds each scene, samples
+  `eval.grasps` grasps with `trojax.sample` and runs the clutter protocol (trojax.sim.check):
+  success rate over all grasps (with several hands, `success_rate_<hand>` for each), T(R,O)'s
+  diversity (trojax.sim.metrics.diversity_std) over each scene's successful ones, averaged (NaN
+  when no scene has two), the failure reasons, and `data_success_rate`: the same protocol and
+  options on the first scenes x grasps held-out annotations (hands in turn), each in its own
+  scene (computed once; eval.data_reference), the rate a model that reproduced its data would
+  reach. With `eval.relax` `unrelaxed_success_rate` is the same protocol on the grasps as
+  sampled, in C MuJoCo, and those it rejects at once for penetration are relaxed before the MJX
+  check (trojax.sim.relax, as stage 1 relaxes its own; `checked`). With `eval.close`,
+  `closed_success_rate` checks the same wrists, in C MuJoCo, with each finger closed from the
+  checked q until it touches the target's hull: the model's wrist poses under a simple grasp
+  controller that replaces its q (an untrained model's wrists get nothing from it,
+  docs/BENCHMARKS.md). Each sampled scene compiles its own simulation once; later evaluations
+  reuse it, and `start_warm(params)` compiles them (and the sampler) in a thread while training
+  runs, which the first evaluation waits for (the training loop starts it; on a CPU one scene's
+  MJX compile takes ~105 s). The reference runs in C MuJoCo
   (trojax.sim.check.reference_check_grasps), which needs no compile: every annotation is a scene
   of its own (its target's resting pose), and an MJX program per annotation would cost minutes.
   After a call, `last` holds per scene with a finite sample what was checked (item index,
@@ -151,12 +176,16 @@ class MJXEvaluator:
     self.items = [(a.scene(), a.hand_model(), a.target_id) for a in firsts]
     self.hands = [(a.hand, a.hand_params) for a in firsts]  # row names, for pictures (train/report.py)
     self.last: list[dict] = []  # what the latest call checked (the class docstring)
-    self.references = [held[i] for i in range(min(len(held), cfg.eval.scenes * cfg.eval.grasps))]
+    self.references = hands_in_turn([held[i] for i in range(len(held))])[:cfg.eval.scenes * cfg.eval.grasps]
     self.data_reference, self.data_success_rate = cfg.eval.data_reference, None
     self.relax, self.close = cfg.eval.relax, cfg.eval.close
     self.key = jax.random.key(cfg.seed + 2)
     self._warming: threading.Thread | None = None
     self.warm_error: Exception | None = None
+
+  def _hand_names(self) -> list[str]:
+    """Each item's hand, by name (with its derived-hand parameters when it has some)."""
+    return [h if not p else f"{h}({p})" for h, p in self.hands]
 
   def start_warm(self, params: Params) -> None:
     """Compile, in a daemon thread, what the first evaluation runs: the sampler for params of
@@ -255,6 +284,7 @@ class MJXEvaluator:
     self._join()
     params = _local(params)
     succ, raw, closed, T_all, q_all = 0, 0, 0, [], []
+    per_item = [0] * len(self.items)
     reasons = np.zeros(len(REASONS), int)
     self.last = []
     for i, (scene, hand, _) in enumerate(self.items):
@@ -268,6 +298,7 @@ class MJXEvaluator:
       rep = self._check(scene, hand, T, q)
       s = np.asarray(rep.success)
       succ += int(s.sum())
+      per_item[i] = int(s.sum())
       reasons += np.bincount(np.asarray(rep.reason), minlength=len(REASONS))
       T_all.append(T[s])
       q_all.append(q[s])
@@ -277,6 +308,7 @@ class MJXEvaluator:
         closed += int(np.asarray(shut.success).sum())
     total = len(self.items) * self.grasps
     out = {"success_rate": succ / total, "grasps": total}
+    out.update(rates_by_hand(self._hand_names(), per_item, self.grasps))
     if self.relax:
       out["unrelaxed_success_rate"] = raw / total
     if self.close:
