@@ -2,10 +2,11 @@
 # Expects the carried wheels (.whl) as env.sh says. The training step against the batch size (issue 6).
 # With XLA's fusion autotuner on, batch 256's compile ran past 3 minutes on 2026-12-17 and past
 # 170 s on 2026-12-21 (H200), and the command's limit took every later row with it. So each size
-# runs in its own process under its own limit (STEP_S seconds; a compile that overruns costs one row), batch
-# 48 first as the baseline of the same machine. The first pass runs as training does (the
-# autotuner off: trojax.train.xla); the second, if SECOND=1, with XLA's default (autotuner on).
-# Defaults fit the 10-minute command limit at worst (4 processes x STEP_S). SECOND=0 skips the second pass.
+# runs in its own process under its own limit (STEP_S seconds; a compile that overruns costs one
+# row), batch 48 first as the baseline of the same machine. The first pass runs as training does
+# (the autotuner off: trojax.train.xla); the second, if SECOND=1, with XLA's default (on).
+# Defaults fit the 10-minute command limit at worst (4 processes x STEP_S). SECOND=0 skips the
+# second pass.
 STEP_S=${STEP_S:-140} BATCHES=${BATCHES:-48 256} PRESETS=${PRESETS:-10M} SECOND=${SECOND:-1}
 . experiments/device/env.sh
 nvidia-smi -L; date
