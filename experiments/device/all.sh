@@ -16,7 +16,7 @@ TROJAX_BENCH_OUT=$OUT/bench_data.md timeout -k 30 -s INT $DATA_S python3 experim
 echo "bench_data rc $?"; date
 tar czf $OUT/gpu_data.tgz runs/gpu; cat $OUT/bench_data.md
 for f in runs/gpu/*/generate.log; do echo "== $f"; grep -a "approach aim\|validation:" $f | head -4; tr '\r' '\n' < $f | grep -v "it/s\]$\|unit/s\]$" | grep -v "^ *$" | tail -4; done
-TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 --vqvae-steps 200 --time-limit $((TRAIN_S - 85)) --eval-every 1500 --eval-scenes 1 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export > $OUT/train.log 2>&1
+TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 --vqvae-steps 200 --time-limit $((TRAIN_S - 85)) --eval-every 1500 --eval-scenes 2 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export > $OUT/train.log 2>&1
 echo "bench_train rc $?"; date
 cp /tmp/run/diffusion/log.jsonl $OUT/train_log.jsonl; tar cf $OUT/export_int8.tar -C /tmp/run export; cat $OUT/bench_train.md; tr '\r' '\n' < $OUT/train.log | tail -4
 # What the int8 export costs against float32 on held-out data (issue 7), on the trained checkpoint.
