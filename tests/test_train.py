@@ -388,3 +388,19 @@ def test_main_job_summary_is_strict_json_and_says_why_grasps_failed():
   assert "before relaxing: 6.2%)" in summary_line({**metrics, "unrelaxed_success_rate": 1 / 16}, {})
   both = summary_line({**metrics, "unrelaxed_success_rate": 1 / 16, "closed_success_rate": 0.875}, {})
   assert "(as sampled, before relaxing: 6.2%; its fingers closed to contact: 87.5%)" in both
+
+
+def test_the_split_note_names_hands_that_are_only_held_out():
+  """The 2026-12-21 GPU run's split: one held-out object carried every hand's rows."""
+  from types import SimpleNamespace as View
+
+  class Split(View):
+    def __len__(self):
+      return self.n
+
+  train = Split(n=27, objects=("b", "c", "d", "e"), hands=(("barrett", ""), ("shadow", "")))
+  held = Split(n=33, objects=("a",), hands=(("allegro", ""), ("barrett", ""), ("schunk_svh", ""), ("shadow", "")))
+  line = data.describe_split(train, held)
+  assert line == ("data split: 27 training annotations on 4 objects, 33 held out (55%) on 1; training hands "
+                  "barrett, shadow; held out only, never trained on: allegro, schunk_svh")
+  assert "never trained on" not in data.describe_split(train, Split(n=3, objects=("a",), hands=(("shadow", ""),)))

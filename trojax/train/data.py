@@ -91,6 +91,22 @@ def split(cfg):
   return train, held
 
 
+def describe_split(train, held) -> str:
+  """One line on a (train, held_out) split: annotations and objects on each side, the training
+  hands, and the held-out hands that have no training rows. The hash rule holds out objects, not
+  a share of the rows: on five objects it once held out the one object with all four hands'
+  rows, 33 of 60 annotations, and left two hands out of training (docs/BENCHMARKS.md,
+  2026-12-21)."""
+  n, m = len(train), len(held)
+  seen = sorted({h for h, _ in train.hands})
+  unseen = sorted({h for h, _ in held.hands} - set(seen))
+  line = (f"data split: {n} training annotations on {len(train.objects)} objects, {m} held out "
+          f"({m / max(n + m, 1):.0%}) on {len(held.objects)}; training hands {', '.join(seen)}")
+  if unseen:
+    line += f"; held out only, never trained on: {', '.join(unseen)}"
+  return line
+
+
 class Prefetch:
   """Runs a source `depth` batches ahead on a daemon thread; positions follow the consumer.
 
