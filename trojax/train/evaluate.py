@@ -104,10 +104,11 @@ def _eval_sim():
 
 
 def first_scenes(held, n: int) -> list:
-  """The first annotation of each of `n` distinct scenes of a dataset view, one hand at a time in
-  turn: a dataset lists each hand's annotations together, and the first scenes of a four-hand
-  held-out view were all Allegro's, a hand with no training rows there (docs/BENCHMARKS.md,
-  2026-12-21). With one hand these are the view's first `n` distinct scenes."""
+  """The first annotation of each of `n` distinct scenes of a dataset view (or a list of its
+  annotations), one hand at a time in turn: a dataset lists each hand's annotations together,
+  and the first scenes of a four-hand held-out view were all Allegro's, a hand with no training
+  rows there (docs/BENCHMARKS.md, 2026-12-21). With one hand these are the view's first `n`
+  distinct scenes."""
   scenes: dict[int, object] = {}
   for i in range(len(held)):
     scenes.setdefault(held[i].scene_id, held[i])
@@ -172,11 +173,12 @@ class MJXEvaluator:
       raise TrojaxError(f"eval.kind=mjx: no held-out annotations in {cfg.data.dir}; set data.held_out "
                         f"or data.held_out_fraction")
     self.grasps, self.ik_seeds = cfg.eval.grasps, cfg.eval.ik_seeds
-    firsts = first_scenes(held, cfg.eval.scenes)
+    rows = [held[i] for i in range(len(held))]  # read once: scenes and references both take from it
+    firsts = first_scenes(rows, cfg.eval.scenes)
     self.items = [(a.scene(), a.hand_model(), a.target_id) for a in firsts]
     self.hands = [(a.hand, a.hand_params) for a in firsts]  # row names, for pictures (train/report.py)
     self.last: list[dict] = []  # what the latest call checked (the class docstring)
-    self.references = hands_in_turn([held[i] for i in range(len(held))])[:cfg.eval.scenes * cfg.eval.grasps]
+    self.references = hands_in_turn(rows)[:cfg.eval.scenes * cfg.eval.grasps]
     self.data_reference, self.data_success_rate = cfg.eval.data_reference, None
     self.relax, self.close = cfg.eval.relax, cfg.eval.close
     self.key = jax.random.key(cfg.seed + 2)
