@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -118,6 +119,38 @@ def test_workers_summaries_merge_counts_and_recompute_yields():
   assert m["yields"]["clutter check (pass / scenes)"] == 0.5
   assert m["time_s"] == {"stage1_s": 12.0, "stages23_s": 2.0, "wall_s": 36.0}
   assert m["annotations_per_hour"] == 200.0 and set(m["per_unit"]) == {"h3/o", "h1/o"}
+
+
+def test_workers_are_not_started_for_hand_groups_already_done(tmp_path, monkeypatch):
+  """A resumed run starts a worker only where units are left; what the finished groups' last
+  call made does not count as this call's."""
+  from trojax.data import workers
+  from trojax.data.objects import object_set
+  from trojax.data.shards import MANIFEST
+
+  cfg = dataclasses.replace(generate.PRESETS["tiny"], hands=("procedural:1", "procedural:2"))
+  n = len(object_set(cfg.objects))
+
+  def folder(g, done):
+    d = tmp_path / workers.folder_name(g)
+    d.mkdir(exist_ok=True)
+    (d / MANIFEST).write_text(json.dumps({"units": [{"done": k < done} for k in range(n)]}))
+    (d / "summary.json").write_text(json.dumps({
+        "annotations": 5, "annotations_this_run": 5, "units_done": done, "units": n,
+        "stages": {"clutter": 5}, "per_unit": {}, "time_s": {"stage1_s": 3.0, "stages23_s": 4.0}}))
+
+  def started(argv, **kw):
+    raise RuntimeError(f"started {argv[argv.index('--out') + 1]}")
+
+  monkeypatch.setattr(workers.subprocess, "Popen", started)
+  a, b = workers.groups(cfg.hands, 2)
+  folder(a, n), folder(b, n)
+  rc, summary = workers.run(cfg, "tiny", tmp_path, workers=2, progress=False)
+  assert rc == 0 and summary["annotations"] == 10 and summary["annotations_this_run"] == 0
+  assert summary["time_s"]["stage1_s"] == 0.0 and summary["units_done"] == 2 * n
+  folder(b, n - 1)  # one unit left there: that worker, and only it, starts
+  with pytest.raises(RuntimeError, match=f"started .*{re.escape(workers.folder_name(b))}$"):
+    workers.run(cfg, "tiny", tmp_path, workers=2, progress=False)
 
 
 def test_workers_refuse_a_folder_started_with_other_hand_groups(tmp_path):

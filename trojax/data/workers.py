@@ -108,6 +108,17 @@ def _units_done(folder: Path) -> int:
   return sum(bool(u.get("done")) for u in m["units"])
 
 
+def _finished(folder: Path, units: int) -> bool:
+  """All `units` of a hand group's folder are done: its worker would have nothing to do. Such a
+  worker is not started: it would cost a start-up, and on 2026-12-21 (H100) an idle one aborted
+  at exit after rewriting its finished dataset, failing the whole run (exit -6, rc 2)."""
+  try:
+    m = json.loads((folder / MANIFEST).read_text())
+  except (OSError, ValueError):
+    return False
+  return len(m["units"]) == units and all(u.get("done") for u in m["units"])
+
+
 def run(cfg, preset: str, out, *, workers: int, budget_s: float | None = None, progress: bool = True,
         check_workers: int = 1) -> tuple[int, dict]:
   """Generate `cfg` into `out` with one process per hand group -> (exit code, merged summary).
@@ -138,15 +149,19 @@ def run(cfg, preset: str, out, *, workers: int, budget_s: float | None = None, p
   _write_json(out / "config.json", dataclasses.asdict(cfg))
   _write_json(out / GROUPS, [list(g) for g in parts])
   t0 = time.perf_counter()
-  procs = []
+  procs, idle = [], []
   for g in parts:
+    if _finished(out / folder_name(g), len(g) * len(ids)):
+      idle.append(g)
+      print(f"worker {folder_name(g)}: all {len(g) * len(ids)} units already done; not started")
+      continue
     (out / folder_name(g)).mkdir(exist_ok=True)
     log = open(out / folder_name(g) / "generate.log", "ab")
     procs.append((g, log, subprocess.Popen(child_argv(cfg, preset, out, g, budget_s, check_workers), stdout=log,
                                            stderr=subprocess.STDOUT, env=child_env(len(parts)))))
   total = len(cfg.hands) * len(ids)
   try:
-    with tqdm(total=total, desc=f"units -> {out.name} ({len(parts)} workers)", unit="unit",
+    with tqdm(total=total, desc=f"units -> {out.name} ({len(procs)} workers)", unit="unit",
               disable=not progress) as bar:
       while True:
         running = any(p.poll() is None for _, _, p in procs)
@@ -158,7 +173,7 @@ def run(cfg, preset: str, out, *, workers: int, budget_s: float | None = None, p
         time.sleep(2.0)
   finally:
     _stop(procs)
-    summary = _write_summary(out, parts, time.perf_counter() - t0, cfg)
+    summary = _write_summary(out, parts, time.perf_counter() - t0, cfg, idle)
   rc = 0
   for g, _, p in procs:
     if p.returncode not in (0, 3):
@@ -186,10 +201,18 @@ def _stop(procs) -> None:
     log.close()
 
 
-def _write_summary(out: Path, parts, wall_s: float, cfg) -> dict:
+def _write_summary(out: Path, parts, wall_s: float, cfg, idle=()) -> dict:
+  """Merged worker summaries; a group that was not started (`idle`) made nothing in this call,
+  whatever its summary.json says of the call that finished it."""
   from trojax.data.generate import _histograms, _write_json
 
-  done = [json.loads(f.read_text()) for g in parts if (f := out / folder_name(g) / "summary.json").is_file()]
+  done = []
+  for g in parts:
+    if (f := out / folder_name(g) / "summary.json").is_file():
+      s = json.loads(f.read_text())
+      if g in idle:
+        s = {**s, "annotations_this_run": 0, "time_s": {"stage1_s": 0.0, "stages23_s": 0.0}}
+      done.append(s)
   summary = merge(done, wall_s, cfg.hands, cfg.objects)
   _write_json(out / "summary.json", summary)
   _histograms(out)
