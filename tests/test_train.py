@@ -265,6 +265,21 @@ def test_an_evaluation_that_spends_the_budget_ends_the_call_there(tmp_path, monk
   assert "time limit" in log[-1]["message"]
 
 
+def test_every_evaluated_state_is_checkpointed_before_its_evaluation(tmp_path):
+  """Checkpoints every 100 steps, evaluations every 2: each evaluation finds its state on disk."""
+  found = []
+
+  def evaluator(params, step):
+    found.append(checkpoint.latest(tmp_path / "checkpoints").name)
+    return {"success_rate": 0.0}
+
+  cfg = small(steps=5, eval=dataclasses.replace(small().eval, every=2),
+              checkpoint=dataclasses.replace(small().checkpoint, every=100, keep=5))
+  train(cfg, tmp_path, evaluator=evaluator)
+  assert found == ["step_000000002", "step_000000004", "step_000000005"]
+  assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == found
+
+
 class Planted:
   """A source that replaces the object cloud of chosen batches with NaN."""
 

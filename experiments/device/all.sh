@@ -18,6 +18,9 @@ tar czf $OUT/gpu_data.tgz runs/gpu; cat $OUT/bench_data.md
 for f in runs/gpu/*/generate.log; do echo "== $f"; grep -a "approach aim\|validation:" $f | head -4; tr '\r' '\n' < $f | grep -v "it/s\]$\|unit/s\]$" | grep -v "^ *$" | tail -4; done
 TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 --vqvae-steps 200 --time-limit $((TRAIN_S - 85)) --eval-every 1500 --eval-scenes 2 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export > $OUT/train.log 2>&1
 echo "bench_train rc $?"; date
+# A run killed mid-way wrote no export, but its last checkpoint (one before every evaluation)
+# holds what it learnt; the full one (with AdamW's state, 130 MB for 10M) cannot come back.
+[ -d /tmp/run/export ] || python3 -c "import sys; from trojax.train import checkpoint; print('exported', checkpoint.export(sys.argv[1], sys.argv[2], dtype='int8'))" /tmp/run/diffusion /tmp/run/export
 cp /tmp/run/diffusion/log.jsonl $OUT/train_log.jsonl; tar cf $OUT/export_int8.tar -C /tmp/run export; cat $OUT/bench_train.md; tr '\r' '\n' < $OUT/train.log | tail -4
 # What the int8 export costs against float32 on held-out data (issue 7), on the trained checkpoint.
 TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 10 -s INT ${EXPORT_S:-60} python3 experiments/bench_export.py --checkpoint /tmp/run/diffusion --scenes 2 --grasps 16 >> $OUT/train.log 2>&1

@@ -3,8 +3,10 @@
 # library hands' cached assets under .gpucache/assets/ (TROJAX_CACHE), both carried (ignored).
 # GPU training run (issue 7), on the dataset data.sh left on the same warm machine (runs/gpu),
 # or on experiments/device/gpu_data.tgz (env.sh unpacks it); then the 4096-grasp elliptic force check (issue 4).
-# The evaluation takes 4 held-out scenes, the hands in turn (one each when all four are held
-# out; ~22 s a scene on the H200 once compiled), so the training stops 180 s before TRAIN_S.
+# The evaluation takes 2 held-out scenes, the hands in turn (~22 s a scene on the H200 once
+# compiled). Each scene's MJX program compiles in a thread while training runs: with 4 scenes
+# (4 hands) the first evaluation, at step 6000 (228 s), had not ended when the limit killed it at
+# 450 s (2026-12-21, H100); with 1 it took 27 s. The training stops 180 s before TRAIN_S.
 # TRAIN_S / SIM_S: seconds the training and the force check may take (defaults fill the limit;
 # SIM_S=0 skips the check).
 TRAIN_S=${TRAIN_S:-420} SIM_S=${SIM_S:-100}
@@ -12,8 +14,11 @@ TRAIN_S=${TRAIN_S:-420} SIM_S=${SIM_S:-100}
 [ -d runs/gpu ] || { echo "no runs/gpu here and no experiments/device/gpu_data.tgz"; exit 3; }
 date; python3 -c "
 import trojax.data as d; ds = d.load('runs/gpu', partial=True); print(len(ds), 'annotations', sorted(set(h for h, _ in ds.hands)), len(set(ds.objects)), 'objects')"
-TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 --vqvae-steps 300 --time-limit $((TRAIN_S - 180)) --eval-every 6000 --eval-scenes 4 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export > $OUT/train.log 2>&1
+TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 --vqvae-steps 300 --time-limit $((TRAIN_S - 180)) --eval-every 4000 --eval-scenes 2 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export > $OUT/train.log 2>&1
 echo "bench_train rc $?"; date
+# A run killed mid-way wrote no export, but its last checkpoint (one before every evaluation)
+# holds what it learnt; the full one (with AdamW's state, 130 MB for 10M) cannot come back.
+[ -d /tmp/run/export ] || python3 -c "import sys; from trojax.train import checkpoint; print('exported', checkpoint.export(sys.argv[1], sys.argv[2], dtype='int8'))" /tmp/run/diffusion /tmp/run/export
 cp /tmp/run/diffusion/log.jsonl $OUT/train_log.jsonl; tar cf $OUT/export_int8.tar -C /tmp/run export; cat $OUT/bench_train.md; tail -5 $OUT/train.log
 # What the int8 export costs against float32 on held-out data (issue 7), on the trained checkpoint.
 TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 10 -s INT ${EXPORT_S:-60} python3 experiments/bench_export.py --checkpoint /tmp/run/diffusion --scenes 2 --grasps 16 >> $OUT/train.log 2>&1

@@ -43,7 +43,7 @@ class DataConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-  every: int = 0  # steps between evaluations (and one at the end); 0 = never
+  every: int = 0  # steps between evaluations (and one at the end), each after a checkpoint; 0 = never
   kind: str = "synthetic"  # a name in trojax.train.evaluate.EVALUATORS ("mjx": held-out dataset objects in MJX)
   hands: int = 2  # held-out procedural hands (seeds 1_000_000 + i, disjoint from training)
   scenes: int = 4  # held-out synthetic scenes per hand
@@ -63,7 +63,7 @@ class EvalConfig:
 
 @dataclasses.dataclass(frozen=True)
 class CheckpointConfig:
-  every: int = 1000  # steps between checkpoints (and one at the end)
+  every: int = 1000  # steps between checkpoints (and one at the end and at every evaluation)
   keep: int = 3  # the last `keep` checkpoints are kept
 
 

@@ -186,20 +186,20 @@ def _steps(run: _Run, feed, state, start: int, stop=None):
     ckpt_due, eval_due = _due(cfg.checkpoint.every, s, cfg.steps), _due(cfg.eval.every, s, cfg.steps)
     # The budget ends a call as the last step would; `--resume` picks up from its checkpoint.
     out_of_time = over()
-    ckpt_due, eval_due = ckpt_due or out_of_time, eval_due or (out_of_time and cfg.eval.every > 0)
-    if ckpt_due or eval_due:
+    eval_due = eval_due or (out_of_time and cfg.eval.every > 0)
+    # Every evaluated state is also saved, first: an evaluation is the longest host step, one
+    # killed in it lost 6,000 steps (2026-12-21, H100), and the best checkpoint must be on disk.
+    ckpt_due = ckpt_due or out_of_time or eval_due
+    if ckpt_due:
       run.record(*pending)
       pending = None
-      if ckpt_due:
-        run.save(state, s, feed.position())
+      run.save(state, s, feed.position())
       if eval_due:
         run.evaluate(state, s)
       if eval_due and not out_of_time and s + 1 < cfg.steps and over():
         # This very evaluation spent the budget (a first one compiles its scenes): stop here
         # rather than train one more step only to evaluate again.
         out_of_time = True
-        if not ckpt_due:
-          run.save(state, s, feed.position())
     if out_of_time:
       why = f"time limit of {cfg.time_limit_s:g} s reached" if timed_out() else "the caller's stop rule"
       run.logger.event("note", step=s + 1, message=f"{why}: stopped at step {s + 1} of {cfg.steps}; "
