@@ -10,7 +10,8 @@ SHA-256 of arrays.npz. A checkpoint is written under a temporary name and rename
 expected tree, and any mismatch is a TrojaxError naming the file.
 
 `load_checkpoint(path)` (re-exported as `trojax.load_checkpoint`) takes a run folder, its
-`checkpoints/` folder (the latest) or one checkpoint and returns the `Params` that
+`checkpoints/` folder (the latest), one checkpoint or a shipped model's name (trojax.weights:
+"10M") and returns the `Params` that
 `trojax.sample` takes. `export` writes a parameters-only checkpoint in bfloat16 (stored as uint16
 bit patterns, since .npz has no bfloat16), float32, or int8: every matrix as int8 with one float32
 scale per output column of each stacked layer (symmetric, round to nearest; `scale/<name>` beside
@@ -31,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from trojax import weights
 from trojax.errors import TrojaxError
 from trojax.model.params import Params, shapes
 from trojax.model.presets import ModelConfig
@@ -163,7 +165,10 @@ def latest(directory) -> Path | None:
 # Reading --------------------------------------------------------------------------------------
 
 def resolve(path) -> Path:
-  """A run folder, a checkpoints folder (-> latest) or one checkpoint -> that checkpoint."""
+  """A run folder, a checkpoints folder (-> latest), one checkpoint, or the name of a model
+  trojax ships (trojax.weights, e.g. "10M"; a folder of that name wins) -> that checkpoint."""
+  if not Path(path).exists() and (shipped := weights.path(str(path))) is not None:
+    path = shipped
   path = Path(path)
   if (path / META).exists():
     return path
@@ -171,7 +176,8 @@ def resolve(path) -> Path:
     if (found := latest(d)) is not None:
       return found
   if not path.exists():
-    raise TrojaxError(f"checkpoint {path}: no such file or folder")
+    raise TrojaxError(f"checkpoint {path}: no such file or folder (and not a shipped model's name: "
+                      f"{', '.join(weights.SHIPPED)})")
   raise TrojaxError(f"checkpoint {path}: neither a checkpoint (no {META}) nor a folder of them "
                     f"(no step_* checkpoint in it or in its checkpoints/)")
 
@@ -261,8 +267,8 @@ def _cast(name: str, a: np.ndarray, dtype: str) -> dict[str, np.ndarray]:
 
 
 def load_checkpoint(path) -> Params:
-  """A run folder, its checkpoints/ folder (the latest) or one checkpoint -> `Params` for
-  `trojax.sample`."""
+  """A run folder, its checkpoints/ folder (the latest), one checkpoint or a shipped model's
+  name ("10M", trojax.weights) -> `Params` for `trojax.sample`."""
   ckpt, meta, arrays = read(path)
   return params_from(meta, arrays, ckpt)
 
