@@ -1,7 +1,7 @@
 """A trained checkpoint on its run's held-out objects, hand by hand, in C MuJoCo (no GPU needed).
 
-  python experiments/bench_checkpoint.py --checkpoint RUN/diffusion [--data DIR] [--scenes 8]
-      [--grasps 16]
+  python experiments/bench_checkpoint.py --checkpoint RUN/diffusion|10M [--data DIR] [--scenes 8]
+      [--grasps 16] [--baseline]
 
 The training evaluation (trojax.train.evaluate.MJXEvaluator) compiles one MJX program per
 scene, minutes on a CPU. This runs the same evaluation (its scenes, the hands in turn, its
