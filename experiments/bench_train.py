@@ -1,12 +1,14 @@
 """A training run and its numbers: samples/s, fraction of bf16 peak, held-out success vs steps.
 
   python experiments/bench_train.py --preset 10M --data DIR [--steps 300] [--out runs/bench_train]
-      [--vqvae-steps N] [--time-limit S] [--eval-every K --eval-scenes S --eval-grasps G]
+      [--vqvae-steps N | --init CKPT] [--time-limit S] [--eval-every K --eval-scenes S --eval-grasps G]
       [--export DIR [--export-dtype int8|bfloat16|float32]]
 
-Optionally pretrains the VQ-VAE (`--vqvae-steps`, then frozen), then trains the denoiser on a
-dataset folder (trojax.data) for --steps or until --time-limit seconds (the run's checkpoint
-resumes with `python -m trojax.train --resume`). With --eval-every, the `mjx` evaluator samples
+Optionally pretrains the VQ-VAE (`--vqvae-steps`, then frozen) or starts from a checkpoint's
+parameters (`--init`, e.g. the shipped "10M": a full checkpoint, 130 MB with AdamW's state, cannot
+come back from the GPU machine, so a session continues the last one's int8 export with a fresh
+optimiser). Then trains the denoiser on a dataset folder (trojax.data) for --steps or until
+--time-limit seconds (the run's checkpoint resumes with `python -m trojax.train --resume`). With --eval-every, the `mjx` evaluator samples
 grasps on held-out objects (data.held_out_fraction), retargets and checks them in MJX every K
 steps. Reports, from the run's log.jsonl, the median samples/s over the log records after the
 first (which holds the compile), the achieved FLOP rate = samples/s x 3 x N_t x `denoiser.flops`
@@ -61,6 +63,8 @@ def main(argv=None) -> int:
   p.add_argument("--out", default="runs/bench_train")
   p.add_argument("--held-out-fraction", type=float, default=0.0)
   p.add_argument("--vqvae-steps", type=int, default=0, help="pretrain the VQ-VAE first (0: skip)")
+  p.add_argument("--init", help="start the denoiser from this checkpoint's parameters, a fresh optimiser "
+                                "(e.g. 10M, the shipped model: a GPU session continues the last one's)")
   p.add_argument("--time-limit", type=float, default=0.0, help="stop the denoiser after S seconds")
   p.add_argument("--eval-every", type=int, default=0, help="MJX evaluation every K steps (0: none)")
   p.add_argument("--eval-scenes", type=int, default=2)
@@ -74,7 +78,9 @@ def main(argv=None) -> int:
   data = dataclasses.replace(base.data, dir=a.data, held_out_fraction=a.held_out_fraction)
   logc = dataclasses.replace(base.log, every=max(min(a.steps // 10, 100), 1), progress=a.progress)
   t0 = time.perf_counter()
-  init = None
+  if a.init and a.vqvae_steps:
+    raise SystemExit("--init and --vqvae-steps: the init checkpoint brings its own VQ-VAE; pass one of them")
+  init = a.init
   if a.vqvae_steps:
     vq = dataclasses.replace(base, stage="vqvae", steps=a.vqvae_steps, data=data, log=logc,
                              eval=dataclasses.replace(base.eval, every=0),
