@@ -27,5 +27,7 @@ if [ ! -f /tmp/site/.done ]; then
 fi
 export PYTHONPATH=/tmp/site:$PWD TROJAX_CACHE=$PWD/.gpucache JAX_COMPILATION_CACHE_DIR=/tmp/xla PYTHONUNBUFFERED=1
 # The GPU dataset (issue 5; 4 hands x gpu[:50], power grasps, 1,095 annotations, every unit done),
-# committed so that training here needs no data run; a new data.sh run's $OUT/gpu_data.tgz replaces it.
+# committed so that training here needs no data run. The shipped 10M model was trained on it, and
+# tests/test_weights.py checks the pair: replace it (a new data.sh run's $OUT/gpu_data.tgz) together
+# with a model trained on the new one.
 [ -d runs/gpu ] || [ ! -f experiments/device/gpu_data.tgz ] || tar xzf experiments/device/gpu_data.tgz
