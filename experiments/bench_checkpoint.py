@@ -49,46 +49,33 @@ def untrained(config, seed: int):
   return jax.jit(lambda k: model_params.init(config, key=k))(jax.random.key(seed))
 
 
-def per_hand(ev, params, label: str) -> list[list[str]]:
-  """One row per hand over its scenes: the evaluator's rates, recomputed from its checks."""
-  import trojax
-  import jax
-
+def per_hand(ev, label: str) -> list[list[str]]:
+  """One row per hand (and one for all, with several) from the evaluator's last call."""
   names = ev._hand_names()
-  rows = {}
-  for i, (scene, hand, _) in enumerate(ev.items):
-    # ev.sampled's call, kept whole for the IK error; a non-finite sample counts as a failure.
-    g = trojax.sample(params, scene, hand, num_grasps=ev.grasps, num_seeds=ev.ik_seeds,
-                      key=jax.random.fold_in(ev.key, i))
-    T, q = np.asarray(g.T_world_root, np.float64), np.asarray(g.q, np.float64)
-    ok = np.all(np.isfinite(T), axis=(1, 2)) & np.all(np.isfinite(q), axis=1)
-    T, q = T[ok], np.clip(q[ok], hand.lower, hand.upper)
-    r = rows.setdefault(names[i], dict(scenes=0, ik=[], raw=0, relaxed=0, closed=0))
-    r["scenes"] += 1
-    r["ik"].append(np.asarray(g.ik_error))
-    if not len(T):
-      continue
-    before = ev._reference(scene, hand, T, q)
-    r["raw"] += int(np.asarray(before.success).sum())
-    Tc, qc = ev.checked(scene, hand, T, q, reason=before.reason)
-    r["relaxed"] += int(np.asarray(ev._check(scene, hand, Tc, qc).success).sum())
-    r["closed"] += int(np.asarray(ev._reference(scene, hand, Tc, ev.closed(scene, hand, Tc, qc)).success).sum())
+  rows: dict[str, dict] = {}
+  for i in range(len(ev.items)):
+    rows.setdefault(names[i], dict(scenes=0, ik=[], unrelaxed=0, success=0, closed=0))["scenes"] += 1
+  for rec in ev.last:  # scenes with a finite sample
+    r = rows[names[rec["item"]]]
+    r["ik"].append(rec["ik_error"])
+    for k in ("unrelaxed", "success", "closed"):
+      r[k] += rec[k]
   if len(rows) > 1:
     every = list(rows.values())
-    rows["all"] = dict(scenes=sum(r["scenes"] for r in every), ik=[x for r in every for x in r["ik"]],
-                       **{k: sum(r[k] for r in every) for k in ("raw", "relaxed", "closed")})
+    rows["all"] = {k: sum((r[k] for r in every), [] if k == "ik" else 0) for k in every[0]}
   out = []
   for name, r in rows.items():
     n = r["scenes"] * ev.grasps
-    ik = 1e3 * np.concatenate(r["ik"])
+    ik = 1e3 * np.concatenate(r["ik"]) if r["ik"] else np.full(1, np.nan)
     out.append([name, label, str(r["scenes"]), f"{np.median(ik):.3g} / {np.percentile(ik, 90):.3g}",
-                f"{r['raw']} of {n}", f"{r['relaxed']} of {n}", f"{r['closed']} of {n}"])
+                f"{r['unrelaxed']} of {n}", f"{r['success']} of {n}", f"{r['closed']} of {n}"])
   return out
 
 
 def main(argv=None) -> None:
   import trojax
-  from trojax.train import checkpoint, config as config_lib
+  from bench_export import run_config
+  from trojax.train import checkpoint
 
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--checkpoint", required=True, help="a run's stage folder, its checkpoints/, one checkpoint or an export")
@@ -101,11 +88,8 @@ def main(argv=None) -> None:
     if getattr(a, name) < 1:
       raise SystemExit(f"--{name}: must be >= 1, got {getattr(a, name)}")
   ckpt, meta, _ = checkpoint.read(a.checkpoint)
-  cfg = config_lib.from_dict(config_lib.TrainConfig, meta["train_config"])
-  data = cfg.data if a.data is None else dataclasses.replace(cfg.data, dir=a.data)
-  if data.dir is None:
-    raise SystemExit(f"{ckpt}: trained on the synthetic source; pass --data DIR")
-  cfg = dataclasses.replace(cfg, data=data, eval=dataclasses.replace(
+  cfg = run_config(meta, a.data, "bench_checkpoint")
+  cfg = dataclasses.replace(cfg, eval=dataclasses.replace(
       cfg.eval, scenes=a.scenes, grasps=a.grasps, relax=True, close=True, data_reference=True))
   t = time.perf_counter()
   params = trojax.load_checkpoint(ckpt)
@@ -113,18 +97,18 @@ def main(argv=None) -> None:
   models = [("trained", params)] + ([("untrained", untrained(params.config, cfg.seed))] if a.baseline else [])
   rows = []
   for label, p_ in models:
-    new = per_hand(ev, p_, label)
+    ev(p_, int(meta.get("step", 0)))
+    new = per_hand(ev, label)
     rows += new
     for r in new:
       print(r, flush=True)
-  data_rate = ev._data_success_rate()
   text = benchlib.table(["hand", "model", "held-out scenes", "IK error mm (median / p90)", "success as sampled",
                          "success relaxed (the evaluator's rate)", "fingers closed to contact"], rows)
   benchlib.record(f"A checkpoint on its held-out objects, by hand ({benchlib.device_name()})", text +
                   f"\n\nCheckpoint {Path(ckpt).name} (stage {meta.get('stage')}, step {meta.get('step')}); "
                   f"{len(ev.items)} held-out scenes x {a.grasps} grasps, the training evaluation's scenes, "
                   f"key and options, every check in C MuJoCo (clutter protocol). The held-out annotations' "
-                  f"own rate (the first {len(ev.references)}, hands in turn): {data_rate:.3f}. "
+                  f"own rate (the first {len(ev.references)}, hands in turn): {ev.data_success_rate:.3f}. "
                   f"{time.perf_counter() - t:.0f} s.")
 
 

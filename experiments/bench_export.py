@@ -28,17 +28,25 @@ sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
 
 
-def _held_out(meta: dict, data_dir: str | None):
-  """The run's own held-out view of its dataset -> (TrainConfig, held-out Dataset)."""
+def run_config(meta: dict, data_dir: str | None, who: str):
+  """A checkpoint's TrainConfig, reading its dataset from `data_dir` when given."""
   from trojax.errors import TrojaxError
   from trojax.train import config as config_lib
-  from trojax.train.data import split
 
   cfg = config_lib.from_dict(config_lib.TrainConfig, meta["train_config"])
   if data_dir is not None:
     cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, dir=data_dir))
   if cfg.data.dir is None:
-    raise TrojaxError("bench_export: the checkpoint was trained on the synthetic source; pass --data DIR")
+    raise TrojaxError(f"{who}: the checkpoint was trained on the synthetic source; pass --data DIR")
+  return cfg
+
+
+def _held_out(meta: dict, data_dir: str | None):
+  """The run's own held-out view of its dataset -> (TrainConfig, held-out Dataset)."""
+  from trojax.errors import TrojaxError
+  from trojax.train.data import split
+
+  cfg = run_config(meta, data_dir, "bench_export")
   _, held = split(cfg)
   if len(held) == 0:
     raise TrojaxError(f"bench_export: no held-out annotations in {cfg.data.dir}")

@@ -100,23 +100,24 @@ def _check_groups(path: Path, parts: list[tuple[str, ...]]) -> None:
                       f"with the same --workers count, or use a new --out folder")
 
 
-def _units_done(folder: Path) -> int:
+def _units(folder: Path) -> list[dict]:
+  """A hand group's manifest units; none while its worker is still in stage 1 (no manifest yet)."""
   try:
-    m = json.loads((folder / MANIFEST).read_text())
-  except (OSError, ValueError):  # not written yet (the worker is still in stage 1)
-    return 0
-  return sum(bool(u.get("done")) for u in m["units"])
+    return json.loads((folder / MANIFEST).read_text())["units"]
+  except (OSError, ValueError):
+    return []
+
+
+def _units_done(folder: Path) -> int:
+  return sum(bool(u.get("done")) for u in _units(folder))
 
 
 def _finished(folder: Path, units: int) -> bool:
   """All `units` of a hand group's folder are done: its worker would have nothing to do. Such a
   worker is not started: it would cost a start-up, and on 2026-12-21 (H100) an idle one aborted
   at exit after rewriting its finished dataset, failing the whole run (exit -6, rc 2)."""
-  try:
-    m = json.loads((folder / MANIFEST).read_text())
-  except (OSError, ValueError):
-    return False
-  return len(m["units"]) == units and all(u.get("done") for u in m["units"])
+  u = _units(folder)
+  return len(u) == units and all(x.get("done") for x in u)
 
 
 def run(cfg, preset: str, out, *, workers: int, budget_s: float | None = None, progress: bool = True,

@@ -41,6 +41,9 @@ class BatchSource(Protocol):
   def restore(self, position: dict) -> None:
     """Continue as if the batches up to `position` had been returned."""
 
+  # Optional: `note`, a line the training log records at the start (open_source's dataset source
+  # carries describe_split's).
+
 
 def check_batch(batch: dict, rows: int) -> None:
   """Every field present with `rows` rows; a clear error names a source that breaks the protocol."""
@@ -61,12 +64,14 @@ def open_source(cfg, *, global_batch: int, process_index: int = 0, process_count
       raise TrojaxError(f"--data {cfg.data.dir}: the dataset's clouds have {NUM_OBJECT_POINTS} "
                         f"object and {NUM_ENV_POINTS} env points; data.object_points / "
                         f"data.env_points ask for {cfg.data.object_points} / {cfg.data.env_points}")
-    train, _ = split(cfg)  # its errors name the folder
+    train, held = split(cfg)  # its errors name the folder
     try:
-      return train.batches(global_batch=global_batch, process_index=process_index,
-                           process_count=process_count, seed=cfg.data.seed)
+      source = train.batches(global_batch=global_batch, process_index=process_index,
+                             process_count=process_count, seed=cfg.data.seed)
     except TrojaxError as e:
       raise TrojaxError(f"--data {cfg.data.dir}: {e}") from None
+    source.note = describe_split(train, held)  # the split read here, logged by the loop
+    return source
   from trojax.train.synthetic import SyntheticSource
   return SyntheticSource(cfg.data, global_batch=global_batch, process_index=process_index,
                          process_count=process_count)

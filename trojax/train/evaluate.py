@@ -160,7 +160,9 @@ class MJXEvaluator:
   (trojax.sim.check.reference_check_grasps), which needs no compile: every annotation is a scene
   of its own (its target's resting pose), and an MJX program per annotation would cost minutes.
   After a call, `last` holds per scene with a finite sample what was checked (item index,
-  T_world_root, q, reason), for trojax.train.report's pictures.
+  T_world_root, q, reason), for trojax.train.report's pictures, and its counts (`success`, and
+  `unrelaxed` / `closed` where enabled; `ik_error` of every sample), for per-hand breakdowns
+  (experiments/bench_checkpoint.py).
   """
 
   def __init__(self, cfg):
@@ -216,13 +218,19 @@ class MJXEvaluator:
     if self._warming is not None:
       self._warming.join()
 
-  def sampled(self, params: Params, i: int) -> tuple[np.ndarray, np.ndarray]:
-    """Scene i's sampled grasps with finite values, q within limits -> (G,4,4), (G,J) float64."""
+  def sample(self, params: Params, i: int):
+    """Scene i's grasps as trojax.sample returns them (its key: fold_in(self.key, i))."""
     import trojax
 
     scene, hand, _ = self.items[i]
-    g = trojax.sample(params, scene, hand, num_grasps=self.grasps, num_seeds=self.ik_seeds,
-                      key=jax.random.fold_in(self.key, i))
+    return trojax.sample(params, scene, hand, num_grasps=self.grasps, num_seeds=self.ik_seeds,
+                         key=jax.random.fold_in(self.key, i))
+
+  def sampled(self, params: Params, i: int, grasps=None) -> tuple[np.ndarray, np.ndarray]:
+    """Scene i's sampled grasps (`grasps`, or sampled here) with finite values, q within limits
+    -> (G,4,4), (G,J) float64."""
+    g = self.sample(params, i) if grasps is None else grasps
+    hand = self.items[i][1]
     T, q = np.asarray(g.T_world_root, np.float64), np.asarray(g.q, np.float64)
     ok = np.all(np.isfinite(T), axis=(1, 2)) & np.all(np.isfinite(q), axis=1)
     return T[ok], np.clip(q[ok], hand.lower, hand.upper)
@@ -290,12 +298,15 @@ class MJXEvaluator:
     reasons = np.zeros(len(REASONS), int)
     self.last = []
     for i, (scene, hand, _) in enumerate(self.items):
-      T, q = self.sampled(params, i)  # a non-finite sample counts as a failure
+      g = self.sample(params, i)
+      T, q = self.sampled(params, i, g)  # a non-finite sample counts as a failure
       if not len(T):
         continue
+      rec = dict(item=i, ik_error=np.asarray(g.ik_error))
       if self.relax:
         before = self._reference(scene, hand, T, q)
-        raw += int(np.asarray(before.success).sum())
+        rec["unrelaxed"] = int(np.asarray(before.success).sum())
+        raw += rec["unrelaxed"]
         T, q = self.checked(scene, hand, T, q, reason=before.reason)
       rep = self._check(scene, hand, T, q)
       s = np.asarray(rep.success)
@@ -304,10 +315,11 @@ class MJXEvaluator:
       reasons += np.bincount(np.asarray(rep.reason), minlength=len(REASONS))
       T_all.append(T[s])
       q_all.append(q[s])
-      self.last.append(dict(item=i, T_world_root=T, q=q, reason=np.asarray(rep.reason)))
       if self.close:
         shut = self._reference(scene, hand, T, self.closed(scene, hand, T, q))
-        closed += int(np.asarray(shut.success).sum())
+        rec["closed"] = int(np.asarray(shut.success).sum())
+        closed += rec["closed"]
+      self.last.append(dict(rec, T_world_root=T, q=q, reason=np.asarray(rep.reason), success=per_item[i]))
     total = len(self.items) * self.grasps
     out = {"success_rate": succ / total, "grasps": total}
     out.update(rates_by_hand(self._hand_names(), per_item, self.grasps))

@@ -223,7 +223,6 @@ def train(cfg, out, *, resume=False, source=None, evaluator=None, devices=None, 
   out = Path(out)
   out.mkdir(parents=True, exist_ok=True)
   mesh = shard.make_mesh(devices)
-  source_given = source is not None
   if source is None:
     source = data.open_source(cfg, global_batch=cfg.batch_per_device * mesh.size,
                               process_index=jax.process_index(), process_count=jax.process_count())
@@ -234,8 +233,8 @@ def train(cfg, out, *, resume=False, source=None, evaluator=None, devices=None, 
   run = _Run(cfg, out, mesh, start, evaluate.make(cfg) if evaluator is None else evaluator)
   state = shard.put_replicated(mesh, host_state)
   _note_start(run, cfg, state, start, meta)
-  if not source_given and cfg.data.dir is not None and run.lead:  # what the split left to train on
-    run.logger.event("note", message=data.describe_split(*data.split(cfg)))
+  if run.lead and getattr(source, "note", None):  # e.g. what the dataset's split left to train on
+    run.logger.event("note", message=source.note)
   if run.lead and hasattr(run.evaluator, "start_warm"):  # its compiles overlap the first steps
     run.evaluator.start_warm(evaluate._local(state.params))
   try:
