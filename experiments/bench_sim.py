@@ -1,7 +1,8 @@
-"""Grasp-check throughput: grasps checked per second by trojax.sim.check_grasps (MJX, JAX impl).
+"""Grasp-check throughput: grasps checked per second by trojax.sim.check_grasps (MJX).
 
   python experiments/bench_sim.py [--hands allegro shadow] [--batches 256 4096]
                                   [--protocols force clutter] [--object pybullet_random/000]
+                                  [--impls jax warp]
 
 For each hand, protocol and batch: one compiled call (timed separately as "compile s") then the
 median of `--repeats` calls on the same batch; grasps/s = batch / median seconds; env-steps/s
@@ -9,7 +10,9 @@ counts every simulated step of every grasp (1400 per grasp for "force", 400 for 
 Grasps: palms facing the object from random directions above the table, fingers closed until
 contact (trojax.sim.grasps.approach_grasps), `--distinct` of them tiled to fill the batch, so the
 contact load is that of real grasps; their success rate is printed but means nothing.
-Target on one H100: 10,000 grasps/s for the force protocol. `--c-workers N [M ...]` adds, per hand,
+Target on one H100: 10,000 grasps/s for the force protocol. `--impls` names MJX's implementations
+to run, each on the same grasps: "jax" (default) and "warp" (MuJoCo Warp, force protocol only;
+trojax.sim.check_warp; needs warp-lang), so their success rates should agree. `--c-workers N [M ...]` adds, per hand,
 protocol and N, one timed C MuJoCo check (trojax.sim.reference_check_grasps, float64, N processes) of
 the largest batch: the CPU alternative on the same machine.
 
@@ -21,6 +24,7 @@ not cached is skipped. On the CPU only small batches are practical (`--batches 4
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -76,6 +80,7 @@ def grasps(hand, desc, scene, batch: int, distinct: int, *, seed: int = 0, stand
 
 
 def bench_one(hand, desc, scene, protocol: str, batch: int, distinct: int, repeats: int, opt):
+  """(median s per call, compile s, success rate, reasons) for one batch of `batch` grasps."""
   T, q = grasps(hand, desc, scene, batch, distinct)
 
   def run():
@@ -124,6 +129,8 @@ def main(argv=None) -> None:
   p.add_argument("--c-workers", type=int, nargs="*", default=[],
                  help="also time C MuJoCo's check (reference_check_grasps) of the largest batch over N processes, per N")
   p.add_argument("--c-only", action="store_true", help="C MuJoCo rows only (no MJX compile)")
+  p.add_argument("--impls", nargs="+", default=["jax"], choices=["jax", "warp"],
+                 help="MJX implementations, each a row per batch (warp: force protocol only)")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   opt = SimOptions(max_contact_points=args.max_contact_points, max_geom_pairs=args.max_geom_pairs,
@@ -138,24 +145,28 @@ def main(argv=None) -> None:
     if hand is None:
       continue
     for protocol in args.protocols:
-      for b in ([] if args.c_only else args.batches):
-        sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct,
-                                                  args.repeats, opt)
-        rows.append([name, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
-        print(rows[-1], summary, flush=True)
+      for impl in ([] if args.c_only else args.impls):
+        if impl == "warp" and protocol != "force":
+          continue  # MuJoCo Warp runs the force protocol only (trojax.sim.check_warp)
+        for b in args.batches:
+          sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct,
+                                                    args.repeats, dataclasses.replace(opt, impl=impl))
+          rows.append([name, impl, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
+          print(rows[-1], summary, flush=True)
       for n in args.c_workers:
         b = max(args.batches)
         sec, rate = bench_c(hand, desc, scene, protocol, b, args.distinct, n, opt)
-        rows.append([f"{name} (C MuJoCo, {n} processes)", protocol, b, b / sec,
+        rows.append([name, f"C MuJoCo, {n} processes", protocol, b, b / sec,
                      b * STEPS[protocol] / sec, sec, 0.0, rate])
         print(rows[-1], flush=True)
   import mujoco
 
-  text = benchlib.table(["hand", "protocol", "grasps", "grasps/s", "env-steps/s", "s per call",
+  text = benchlib.table(["hand", "implementation", "protocol", "grasps", "grasps/s", "env-steps/s", "s per call",
                          "compile s", "success (hand-made)"], rows)
   knobs = "".join(f", {k} {getattr(opt, k)}" for k in ("max_contact_points", "max_geom_pairs",
                                                        "object_hull_vertices") if getattr(opt, k) is not None)
-  note = (f"\n\nMJX (JAX implementation), mujoco {mujoco.__version__}, float32, object {object_name} on a "
+  impls = {"jax": "JAX", "warp": f"warp (MuJoCo Warp, warp-lang {_warp_version()})"}
+  note = (f"\n\nMJX implementation: {'; '.join(impls[i] for i in args.impls)}. mujoco {mujoco.__version__}, float32, object {object_name} on a "
           f"table ({scene.target.mass * 1e3:.0f} g); {args.distinct} distinct hand-made grasps tiled; "
           f"Newton {opt.iterations}/{opt.ls_iterations} iterations, {opt.cone} cones (impratio "
           f"{opt.impratio:g}), timestep {opt.timestep} s{knobs}; median of {args.repeats} calls after a "
@@ -163,9 +174,17 @@ def main(argv=None) -> None:
   if args.c_only:
     note = f"\n\nNo MJX rows (--c-only); object {object_name}, {opt.cone} cones, {args.distinct} distinct grasps tiled."
   if args.c_workers:
-    note += (f" Rows marked C MuJoCo: trojax.sim.reference_check_grasps, float64, the same options, one "
+    note += (f" C MuJoCo rows: trojax.sim.reference_check_grasps, float64, the same options, one "
              f"call each, spawning its processes included ({os.cpu_count()} CPUs here).")
   benchlib.record(f"Simulated grasp check ({benchlib.device_name()})", text + note, out=args.out)
+
+
+def _warp_version() -> str:
+  try:
+    import warp
+    return warp.__version__
+  except ImportError:
+    return "not installed"
 
 
 if __name__ == "__main__":

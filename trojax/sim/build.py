@@ -8,6 +8,8 @@ Decisions (numbers in `SimOptions`):
   Integrator implicitfast (actuator and joint damping integrated implicitly); Newton solver,
   `iterations` = `ls_iterations` = 10 (50 changed no outcome in the C MuJoCo cases tried; MJX's loop runs to the
   slowest grasp of a batch).
+* Implementation: MJX's JAX one by default; `impl="warp"` (MuJoCo Warp, the force protocol only)
+  runs the same model with one shared Model and per-grasp Data (trojax.sim.check_warp).
 * Friction cones: elliptic with impratio 10 (condim 3). With pyramidal cones MuJoCo's soft
   friction let palm-and-finger grasps creep out at ~4 mm/s under no load at all: 3 of 12
   hand-made Allegro wraps held, against 7 of 12 elliptic (and the procedural test grasp slid
@@ -127,10 +129,11 @@ class SimOptions:
   obstacle_geometry: str = "exact"  # obstacles' shapes as they are, or "box": oriented bounding boxes
   object_angular_damping: float = 0.5  # 1/s (Isaac Gym's actor default)
   object_max_angular_velocity: float = 64.0  # rad/s (Isaac Gym's actor default), enforced per step
+  impl: str = "jax"  # MJX implementation of the check's steps: "jax", or "warp" (force protocol; trojax.sim.check)
 
   def __post_init__(self):
     for name, allowed in (("cone", ("elliptic", "pyramidal")), ("hand_geometry", ("fit", "hull")),
-                          ("obstacle_geometry", ("exact", "box"))):
+                          ("obstacle_geometry", ("exact", "box")), ("impl", ("jax", "warp"))):
       if getattr(self, name) not in allowed:
         raise TrojaxError(f"SimOptions.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
 

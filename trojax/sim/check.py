@@ -5,6 +5,8 @@ as the root body's pose, one grasp is a `lax.scan` over `mjx.step`, and `jax.vma
 Runs in float32: x64 is switched off inside the check (MJX on GPUs and its warp backend are
 float32, and mixing precisions breaks the scan carry), and implicit rank promotion allowed (MJX's
 own code relies on it). `reference_check` runs the same protocol in C MuJoCo, float64.
+`SimOptions(impl="warp")` runs the force protocol's steps on MJX's warp implementation (MuJoCo
+Warp) instead, each grasp moving the object rather than the hand (trojax.sim.check_warp).
 
 Protocols (REFERENCE.md §5, issue 4):
 * "force" (D(R,O)/T(R,O)'s Isaac check): gravity off, hand base fixed, the object alone (the
@@ -349,6 +351,9 @@ def make_runner(sim: Sim, signs) -> "_Runner":
   """(pos (B,3), quat (B,4), q (B,J)) -> GraspReport (B,), jitted and run in float32."""
   from mujoco import mjx
 
+  if sim.options.impl == "warp":
+    from trojax.sim.check_warp import warp_runner
+    return warp_runner(sim, signs)
   with float32():
     mx = mjx.put_model(sim.model)
     d0 = mjx.make_data(mx)
@@ -421,6 +426,25 @@ def _qpos(sim: Sim, qpos0, q):
   return qpos0.at[jnp.asarray(sim.hand_qpos)].set(values[jnp.asarray(sim.hand_links)])
 
 
+def capped_step(sim: Sim):
+  """step(m, d, ctrl (nu,), force (3,)) -> d: one mjx.step with the force on the object's centre
+  of mass, then the object's angular speed capped (Isaac Gym's max angular velocity)."""
+  from mujoco import mjx
+
+  obj, w_max = sim.object_body, sim.options.object_max_angular_velocity
+  ang = np.arange(sim.object_dof + 3, sim.object_dof + 6)
+
+  def step(m, d, ctrl, force):
+    d = d.replace(ctrl=ctrl, xfrc_applied=d.xfrc_applied.at[obj, :3].set(force))
+    d = mjx.step(m, d)
+    w = d.qvel[ang]
+    # The where keeps the norm's gradient NaN-free at 0.
+    speed = jnp.sqrt(jnp.sum(w * w))
+    scale = jnp.where(speed > w_max, w_max / jnp.where(speed > 0, speed, 1.0), 1.0)
+    return d.replace(qvel=d.qvel.at[ang].set(w * scale))
+  return step
+
+
 def _one_grasp(sim: Sim, signs: np.ndarray):
   from mujoco import mjx
 
@@ -441,17 +465,7 @@ def _one_grasp(sim: Sim, signs: np.ndarray):
       return _clutter(m, d, target, pen_obj, pen_env, n_close, n_lift)
     return _force(m, d, target, pen_obj, pen_env, n_close, n_phase)
 
-  w_max = sim.options.object_max_angular_velocity
-  ang = np.arange(sim.object_dof + 3, sim.object_dof + 6)
-
-  def step(m, d, ctrl, force):
-    d = d.replace(ctrl=ctrl, xfrc_applied=d.xfrc_applied.at[obj, :3].set(force))
-    d = mjx.step(m, d)
-    w = d.qvel[ang]
-    # Isaac Gym's max angular velocity; the where keeps the norm's gradient NaN-free at 0.
-    speed = jnp.sqrt(jnp.sum(w * w))
-    scale = jnp.where(speed > w_max, w_max / jnp.where(speed > 0, speed, 1.0), 1.0)
-    return d.replace(qvel=d.qvel.at[ang].set(w * scale))
+  step = capped_step(sim)
 
   def _force(m, d, target, pen_obj, pen_env, n_close, n_phase):
     f = FORCE_PER_KG * sim.object_mass

@@ -1,0 +1,96 @@
+"""The force check on MJX's warp implementation (trojax.sim.check_warp), on the CPU.
+
+MuJoCo Warp compiles its kernels for the CPU through LLVM (about a minute the first time, cached
+in ~/.cache/warp) and runs them one world after another, so a batch of 4 takes about 30 s here;
+on a GPU it is the fast path. The JAX path and C MuJoCo are the references: the same grasps must
+end for the same reasons, with the same contact queries and nearly the same travel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import trojax
+from trojax.hand.library import load_description
+from trojax.scene import Scene
+from trojax.sim import build_sim, check_grasps, reference_check_grasps
+from trojax.sim.build import SimOptions
+from trojax.sim.check import SUCCESS, _mat_to_quat
+from trojax.sim.check_warp import object_in_root
+from trojax.sim.grasps import close_until_contact, procedural_box_grasp, with_controls
+
+HAND = "procedural:1"
+B = 4
+WARP = SimOptions(impl="warp")
+
+
+@pytest.fixture(scope="module")
+def setup():
+  hand, desc = trojax.load_hand(HAND), load_description(HAND)[0]
+  mesh, T_obj, T_root = procedural_box_grasp(hand, desc)
+  single = Scene.single(mesh, T_obj)
+  q = close_until_contact(hand, T_root, single)
+  T, Q = with_controls(hand, T_root, q)  # the grasp; fingers open; 20 cm back; 1.5 cm down
+  return dict(hand=hand, desc=desc, mesh=mesh, T_obj=T_obj, single=single, T=T, q=Q)
+
+
+@pytest.fixture(scope="module")
+def warp(setup):
+  return check_grasps(setup["hand"], setup["single"], setup["T"], setup["q"], protocol="force",
+                      batch_size=B, options=WARP)
+
+
+def test_warp_agrees_with_jax_and_c_mujoco(setup, warp):
+  args = (setup["hand"], setup["single"], setup["T"], setup["q"])
+  jax_path = check_grasps(*args, protocol="force", batch_size=B)
+  c = reference_check_grasps(*args, protocol="force")
+  r = np.asarray(warp.reason)
+  assert r[0] == SUCCESS and bool(warp.success[0])  # the hand-built grasp holds; the others do not
+  np.testing.assert_array_equal(r, np.asarray(jax_path.reason))
+  np.testing.assert_array_equal(r, c.reason)
+  # Contact queries: the same JAX collision, of the grasp moved into the root frame.
+  np.testing.assert_array_equal(np.asarray(warp.contacts), np.asarray(jax_path.contacts))
+  np.testing.assert_allclose(np.asarray(warp.penetration_object), np.asarray(jax_path.penetration_object),
+                             atol=2e-5)
+  # Travel of the held grasp, in mm: another solver's rounding, well inside the 2 cm budget.
+  assert abs(float(warp.displacement[0]) - float(c.displacement[0])) < 5e-4
+  assert np.all(np.asarray(warp.displacement)[1:] > 0.2)  # the failures fly off
+
+
+def test_warp_batch_equals_one_by_one(setup, warp):
+  one = check_grasps(setup["hand"], setup["single"], setup["T"][:1], setup["q"][:1], protocol="force",
+                     batch_size=B, options=WARP)  # padded with copies of itself: other worlds
+  for f in ("success", "reason", "contacts", "displacement", "penetration_object"):
+    np.testing.assert_allclose(np.asarray(getattr(one, f))[0], np.asarray(getattr(warp, f))[0], atol=1e-6)
+
+
+def test_object_in_root_frame(setup):
+  sim = build_sim(setup["hand"], setup["desc"], setup["single"], "force")
+  rng = np.random.default_rng(0)
+  T = np.tile(np.eye(4), (5, 1, 1))
+  T[:, :3, :3] = Rotation.random(5, random_state=1).as_matrix()
+  T[:, :3, 3] = rng.normal(size=(5, 3))
+  p, quat, R_rw = object_in_root(sim, T[:, :3, 3], _mat_to_quat(T[:, :3, :3]))
+  T_ro = np.tile(np.eye(4), (5, 1, 1))
+  T_ro[:, :3, :3] = [_quat_mat(x) for x in quat]
+  T_ro[:, :3, 3] = p
+  np.testing.assert_allclose(T @ T_ro, np.broadcast_to(setup["single"].T_world_object, T.shape), atol=1e-9)
+  np.testing.assert_allclose(R_rw, np.swapaxes(T[:, :3, :3], 1, 2), atol=1e-12)
+
+
+def test_warp_runs_the_force_protocol_only(setup):
+  table = Scene.make(setup["mesh"], setup["T_obj"], env="table")
+  with pytest.raises(trojax.TrojaxError, match="only protocol='force'"):
+    check_grasps(setup["hand"], table, setup["T"], setup["q"], protocol="clutter", batch_size=B, options=WARP)
+  with pytest.raises(trojax.TrojaxError, match="SimOptions.impl"):
+    SimOptions(impl="cuda")
+
+
+def _quat_mat(q) -> np.ndarray:
+  import mujoco
+
+  R = np.zeros(9)
+  mujoco.mju_quat2Mat(R, np.asarray(q, np.float64))
+  return R.reshape(3, 3)

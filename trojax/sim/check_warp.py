@@ -1,0 +1,171 @@
+"""The force check on MJX's warp implementation (MuJoCo Warp): `SimOptions(impl="warp")`.
+
+The same protocol, model and outputs as trojax.sim.check's JAX path; what differs is how a grasp
+enters the batch. MuJoCo Warp batches Data over worlds but shares one Model, while the JAX path
+puts each grasp's wrist pose into the model (the root body's pose). The force protocol has no
+gravity and no environment, so its physics does not depend on where the world frame is: here the
+hand's root stays at the origin and each grasp moves the object instead, to its pose in the root
+frame (inv(T_world_root) @ T_world_object, in the free joint's qpos), with the six world-axis
+pulls turned into that frame (R_world_root^T f). The travel, a distance, is the same in either
+frame. Only the force protocol runs here: the clutter protocol has gravity and a fixed
+environment, so its grasps cannot be moved into one frame.
+
+The contact queries (penetration at the grasp, hand geoms touching at the end of closing) run on
+MJX's JAX collision of the same model: MuJoCo Warp keeps contacts in one buffer for all worlds,
+and the two queries per grasp cost nothing beside its 1400 steps.
+
+Capacity: MuJoCo Warp allocates contacts for all worlds at once (`naconmax`) and constraint rows
+per world (`njmax`); both are sized from the model's contact pairs (CONTACTS_PER_PAIR each), so a
+batch never runs out. The warp package (warp-lang, the `warp` extra) compiles its kernels on
+first use, for the GPU or, through LLVM, for the CPU (cached in ~/.cache/warp).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from trojax.errors import TrojaxError
+from trojax.sim.build import Sim
+
+CONTACTS_PER_PAIR = 4  # contact points MuJoCo Warp may report for one convex pair (multi-contact)
+
+
+def warp_runner(sim: Sim, signs) -> "WarpRunner":
+  """(pos (B,3), quat (B,4), q (B,J)) -> GraspReport (B,), as check.make_runner's, on MuJoCo Warp."""
+  from mujoco import mjx
+
+  from trojax.sim.check import float32
+
+  if sim.protocol != "force":
+    raise TrojaxError(f"SimOptions.impl='warp': only protocol='force' runs on MuJoCo Warp "
+                      f"(got {sim.protocol!r}); use impl='jax' (trojax.sim.check_warp)")
+  _import_warp()
+  with float32():
+    mj = mjx.put_model(sim.model)  # the JAX model, for the contact queries
+    dj = mjx.make_data(mj)
+    mw = mjx.put_model(sim.model, impl="warp")
+  one = _one_grasp(sim, np.asarray(signs), mj)
+  batched = jax.jit(jax.vmap(one, in_axes=(None, None, None, 0, 0, 0, 0)))
+  return WarpRunner(sim, batched, mw, dj)
+
+
+def _import_warp():
+  try:
+    import warp
+  except ImportError:
+    raise TrojaxError("SimOptions.impl='warp' needs the warp package: pip install 'trojax[warp]' "
+                      "(warp-lang, the version mujoco-mjx names)") from None
+  warp.config.log_level = max(warp.config.log_level, warp.LOG_WARNING)  # no line per kernel module loaded
+  return warp
+
+
+class WarpRunner:
+  """The batched warp check of one model; one Data (and program) per batch size."""
+
+  def __init__(self, sim: Sim, batched, mw, dj):
+    self.sim, self.batched, self.mw, self.dj = sim, batched, mw, dj
+    self.data: dict[int, object] = {}
+    self.compiled: dict[int, object] = {}
+
+  def _data(self, batch: int):
+    """Warp Data sized for `batch` worlds: contacts for every pair of every world, and rows for
+    all of them (pyramidal cones need 2 (condim - 1) = 4 per contact), the equalities and limits."""
+    from mujoco import mjx
+
+    from trojax.sim.check import float32
+
+    if batch not in self.data:
+      m = self.sim.model
+      per_world = max(1, int(m.npair)) * CONTACTS_PER_PAIR
+      njmax = 4 * per_world + 6 * int(m.neq) + int(m.njnt)
+      with float32():
+        self.data[batch] = mjx.make_data(m, impl="warp", naconmax=batch * per_world, njmax=njmax)
+    return self.data[batch]
+
+  def compile(self, batch: int) -> None:
+    from trojax.sim.check import float32
+
+    if batch not in self.compiled:
+      f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)
+      J = self.sim.hand.num_joints
+      with float32():
+        self.compiled[batch] = self.batched.lower(
+            self.mw, self._data(batch), self.dj, f32(batch, 3), f32(batch, 4), f32(batch, 3, 3),
+            f32(batch, J)).compile()
+
+  def __call__(self, pos, quat, q):
+    from trojax.sim.check import float32
+
+    obj_pos, obj_quat, R_root_world = object_in_root(self.sim, np.asarray(pos), np.asarray(quat))
+    run = self.compiled.get(len(pos), self.batched)
+    with float32():
+      args = [jnp.asarray(a, jnp.float32) for a in (obj_pos, obj_quat, R_root_world, q)]
+      return run(self.mw, self._data(len(pos)), self.dj, *args)
+
+
+def object_in_root(sim: Sim, pos: np.ndarray, quat: np.ndarray):
+  """Wrist poses (B,3) + (B,4 wxyz) -> the object's pose in each root frame (pos (B,3), quat
+  (B,4)) and R_root_world (B,3,3), on the host in float64."""
+  import mujoco
+
+  B = len(pos)
+  R_wr = np.zeros((B, 9))
+  for b in range(B):
+    mujoco.mju_quat2Mat(R_wr[b], np.asarray(quat[b], np.float64))
+  R_rw = R_wr.reshape(B, 3, 3).transpose(0, 2, 1)
+  T_wo = np.asarray(sim.scene.T_world_object, np.float64)
+  p = np.einsum("bij,bj->bi", R_rw, T_wo[:3, 3] - pos)
+  R = R_rw @ T_wo[:3, :3]
+  q = np.zeros((B, 4))
+  for b in range(B):
+    mujoco.mju_mat2Quat(q[b], np.ascontiguousarray(R[b]).reshape(9))
+  return p, q, R_rw
+
+
+def _one_grasp(sim: Sim, signs: np.ndarray, mj):
+  from mujoco import mjx
+
+  from trojax.sim.check import (_DIRECTIONS, CLOSE_S, DISPLACED, FORCE_PER_KG, FORCE_S,
+                                MAX_DISPLACEMENT, SUCCESS, UNSTABLE, GraspReport, _pair_depths,
+                                _qpos, _touching_geoms, capped_step)
+  from trojax.sim.closing import protocol_targets
+
+  dt = sim.options.timestep
+  n_close, n_phase = int(round(CLOSE_S / dt)), int(round(FORCE_S / dt))
+  obj, oq = sim.object_body, sim.object_qpos
+  step = capped_step(sim)
+  pulls = _DIRECTIONS * FORCE_PER_KG * sim.object_mass  # (6,3) in the world
+
+  def contacts_at(dj, qpos):
+    return mjx.collision(mj, mjx.kinematics(mj, dj.replace(qpos=qpos)))
+
+  def one(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
+    start, target = protocol_targets(sim.hand, q, signs)
+
+    def posed(qpos, values):
+      qpos = _qpos(sim, qpos, values)
+      return qpos.at[oq:oq + 3].set(obj_pos).at[oq + 3:oq + 7].set(obj_quat)
+
+    pen_obj, pen_env = _pair_depths(sim, contacts_at(dj, posed(dj.qpos, q)))
+    zero = jnp.zeros(3, dw.qpos.dtype)
+    d, _ = jax.lax.scan(lambda d, _: (step(mw, d, target, zero), None),
+                        dw.replace(qpos=posed(dw.qpos, start)), None, length=n_close)
+    ref = d.xipos[obj]
+    contacts = _touching_geoms(sim, contacts_at(dj, d.qpos))
+
+    def pull(carry, f_world):
+      def body(carry, _):
+        d, travel = carry
+        d = step(mw, d, target, R_root_world @ f_world)
+        return (d, jnp.maximum(travel, jnp.linalg.norm(d.xipos[obj] - ref))), None
+      return jax.lax.scan(body, carry, None, length=n_phase)[0], None
+
+    (d, travel), _ = jax.lax.scan(pull, (d, jnp.zeros((), dw.qpos.dtype)), jnp.asarray(pulls, dw.qpos.dtype))
+    stable = jnp.all(jnp.isfinite(d.qpos)) & jnp.isfinite(travel)
+    ok = travel <= MAX_DISPLACEMENT
+    reason = jnp.where(~stable, UNSTABLE, jnp.where(ok, SUCCESS, DISPLACED)).astype(jnp.int32)
+    return GraspReport(reason == SUCCESS, travel, pen_obj, pen_env, contacts, reason)
+
+  return one
