@@ -8,7 +8,7 @@
 # (4 hands) the first evaluation, at step 6000 (228 s), had not ended when the limit killed it at
 # 450 s (2026-12-21, H100); with 1 it took 27 s. The training stops 180 s before TRAIN_S.
 # TRAIN_S / SIM_S: seconds the training and the force check may take (defaults fill the limit;
-# SIM_S=0 skips the check).
+# SIM_S=0 skips the check). EVAL_EVERY: steps between evaluations (default 4000).
 # INIT: the checkpoint the denoiser starts from (default 10M: the shipped model, so a session
 # continues the last one's training; the same dataset and --held-out-fraction give the same
 # split, so its held-out objects stay unseen). INIT= (empty) trains from scratch, VQ-VAE first.
@@ -18,7 +18,7 @@ START="--vqvae-steps 300"; [ -z "$INIT" ] || START="--init $INIT"
 [ -d runs/gpu ] || { echo "no runs/gpu here and no experiments/device/gpu_data.tgz"; exit 3; }
 date; python3 -c "
 import trojax.data as d; ds = d.load('runs/gpu', partial=True); print(len(ds), 'annotations', sorted(set(h for h, _ in ds.hands)), len(set(ds.objects)), 'objects')"
-TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 $START --time-limit $((TRAIN_S - 180)) --eval-every 4000 --eval-scenes 2 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export > $OUT/train.log 2>&1
+TROJAX_BENCH_OUT=$OUT/bench_train.md timeout -k 30 -s INT $TRAIN_S python3 experiments/bench_train.py --preset 10M --data runs/gpu --steps 200000 $START --time-limit $((TRAIN_S - 180)) --eval-every ${EVAL_EVERY:-4000} --eval-scenes 2 --eval-grasps 16 --held-out-fraction 0.1 --out /tmp/run --export /tmp/run/export > $OUT/train.log 2>&1
 echo "bench_train rc $?"; date
 # A run killed mid-way wrote no export, but its last checkpoint (one before every evaluation)
 # holds what it learnt; the full one (with AdamW's state, 130 MB for 10M) cannot come back.
