@@ -4,7 +4,8 @@
 # tar.xz, sent in two parts over two calls on one warm machine (/tmp stays between them):
 #   mkdir x && cd x && unzip -q ../warp_lang-1.18.0-py3-none-manylinux_2_28_x86_64.whl &&
 #   rm -rf warp/examples warp/tests warp/bin/warp-clang.so && tar cf - . | xz -T2 -6 > ../warp_min.tar.xz
-#   sha256sum warp_min.tar.xz (as w.tar.xz) > warp_min.sha256; split -b 41300000 -d warp_min.tar.xz part.
+#   sha256sum warp_min.tar.xz | sed s/warp_min.tar.xz/w.tar.xz/ > warp_min.sha256
+#   split -b 41300000 -d warp_min.tar.xz part.
 #   .warp1/ holds part.00 and the sum, .warp2/ part.01 and the sum (both ignored; carry one per call).
 # Each call copies the part it carried to /tmp/wpk; once both are there, the package is checked
 # against the sum and unpacked into /tmp/site, the PYTHONPATH env.sh sets.

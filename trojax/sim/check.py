@@ -445,6 +445,14 @@ def capped_step(sim: Sim):
   return step
 
 
+def force_report(qpos, travel, pen_obj, pen_env, contacts) -> GraspReport:
+  """One grasp's force-protocol report from its final qpos and largest travel (m)."""
+  stable = jnp.all(jnp.isfinite(qpos)) & jnp.isfinite(travel)
+  ok = travel <= MAX_DISPLACEMENT
+  reason = jnp.where(~stable, UNSTABLE, jnp.where(ok, SUCCESS, DISPLACED)).astype(jnp.int32)
+  return GraspReport(reason == SUCCESS, travel, pen_obj, pen_env, contacts, reason)
+
+
 def _one_grasp(sim: Sim, signs: np.ndarray):
   from mujoco import mjx
 
@@ -486,10 +494,7 @@ def _one_grasp(sim: Sim, signs: np.ndarray):
     init = (d, jnp.zeros(3, d.qpos.dtype), jnp.zeros((), d.qpos.dtype), jnp.zeros((), jnp.int32))
     xs = (jnp.asarray(steps, jnp.int32), jnp.asarray(forces, d.qpos.dtype))
     (d, _, travel, contacts), _ = jax.lax.scan(body, init, xs)
-    stable = jnp.all(jnp.isfinite(d.qpos)) & jnp.isfinite(travel)
-    ok = travel <= MAX_DISPLACEMENT
-    reason = jnp.where(~stable, UNSTABLE, jnp.where(ok, SUCCESS, DISPLACED)).astype(jnp.int32)
-    return GraspReport(reason == SUCCESS, travel, pen_obj, pen_env, contacts, reason)
+    return force_report(d.qpos, travel, pen_obj, pen_env, contacts)
 
   def _clutter(m, d, target, pen_obj, pen_env, n_close, n_lift):
     lift = np.concatenate([np.zeros(n_close), LIFT * np.arange(1, n_lift + 1) / n_lift])

@@ -28,6 +28,9 @@ import numpy as np
 
 from trojax.errors import TrojaxError
 from trojax.sim.build import Sim
+from trojax.sim.check import (_DIRECTIONS, CLOSE_S, FORCE_PER_KG, FORCE_S, _pair_depths, _qpos,
+                              _touching_geoms, capped_step, float32, force_report)
+from trojax.sim.closing import protocol_targets
 
 CONTACTS_PER_PAIR = 4  # contact points MuJoCo Warp may report for one convex pair (multi-contact)
 
@@ -35,8 +38,6 @@ CONTACTS_PER_PAIR = 4  # contact points MuJoCo Warp may report for one convex pa
 def warp_runner(sim: Sim, signs) -> "WarpRunner":
   """(pos (B,3), quat (B,4), q (B,J)) -> GraspReport (B,), as check.make_runner's, on MuJoCo Warp."""
   from mujoco import mjx
-
-  from trojax.sim.check import float32
 
   if sim.protocol != "force":
     raise TrojaxError(f"SimOptions.impl='warp': only protocol='force' runs on MuJoCo Warp "
@@ -74,8 +75,6 @@ class WarpRunner:
     all of them (pyramidal cones need 2 (condim - 1) = 4 per contact), the equalities and limits."""
     from mujoco import mjx
 
-    from trojax.sim.check import float32
-
     if batch not in self.data:
       m = self.sim.model
       per_world = max(1, int(m.npair)) * CONTACTS_PER_PAIR
@@ -85,8 +84,6 @@ class WarpRunner:
     return self.data[batch]
 
   def compile(self, batch: int) -> None:
-    from trojax.sim.check import float32
-
     if batch not in self.compiled:
       f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)
       J = self.sim.hand.num_joints
@@ -96,8 +93,6 @@ class WarpRunner:
             f32(batch, J)).compile()
 
   def __call__(self, pos, quat, q):
-    from trojax.sim.check import float32
-
     obj_pos, obj_quat, R_root_world = object_in_root(self.sim, np.asarray(pos), np.asarray(quat))
     run = self.compiled.get(len(pos), self.batched)
     with float32():
@@ -126,11 +121,6 @@ def object_in_root(sim: Sim, pos: np.ndarray, quat: np.ndarray):
 
 def _one_grasp(sim: Sim, signs: np.ndarray, mj):
   from mujoco import mjx
-
-  from trojax.sim.check import (_DIRECTIONS, CLOSE_S, DISPLACED, FORCE_PER_KG, FORCE_S,
-                                MAX_DISPLACEMENT, SUCCESS, UNSTABLE, GraspReport, _pair_depths,
-                                _qpos, _touching_geoms, capped_step)
-  from trojax.sim.closing import protocol_targets
 
   dt = sim.options.timestep
   n_close, n_phase = int(round(CLOSE_S / dt)), int(round(FORCE_S / dt))
@@ -163,9 +153,6 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
       return jax.lax.scan(body, carry, None, length=n_phase)[0], None
 
     (d, travel), _ = jax.lax.scan(pull, (d, jnp.zeros((), dw.qpos.dtype)), jnp.asarray(pulls, dw.qpos.dtype))
-    stable = jnp.all(jnp.isfinite(d.qpos)) & jnp.isfinite(travel)
-    ok = travel <= MAX_DISPLACEMENT
-    reason = jnp.where(~stable, UNSTABLE, jnp.where(ok, SUCCESS, DISPLACED)).astype(jnp.int32)
-    return GraspReport(reason == SUCCESS, travel, pen_obj, pen_env, contacts, reason)
+    return force_report(d.qpos, travel, pen_obj, pen_env, contacts)
 
   return one
