@@ -17,4 +17,4 @@ if [ ! -f /tmp/site/warp/__init__.py ]; then
   (cd /tmp/wpk && cat part.00 part.01 > w.tar.xz && sha256sum -c warp_min.sha256) || { return 6 2>/dev/null || exit 6; }
   mkdir -p /tmp/site && tar xJf /tmp/wpk/w.tar.xz -C /tmp/site && rm /tmp/wpk/w.tar.xz
 fi
-python3 -c "import warp; print('warp', warp.__version__)"
+PYTHONPATH=/tmp/site${PYTHONPATH:+:$PYTHONPATH} python3 -c "import warp; print('warp', warp.__version__)"
