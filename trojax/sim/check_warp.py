@@ -14,9 +14,11 @@ The contact queries (penetration at the grasp, hand geoms touching at the end of
 MJX's JAX collision of the same model: MuJoCo Warp keeps contacts in one buffer for all worlds,
 and the two queries per grasp cost nothing beside its 1400 steps.
 
-Capacity: MuJoCo Warp allocates contacts for all worlds at once (`naconmax`) and constraint rows
-per world (`njmax`); both are sized from the model's contact pairs (CONTACTS_PER_PAIR each), so a
-batch never runs out. The warp package (warp-lang, the `warp` extra) compiles its kernels on
+Capacity: MuJoCo Warp allocates contacts for all worlds at once (`naconmax`, one pool) and
+constraint rows per world (`njmax`); both are sized from the model's contact pairs
+(CONTACTS_PER_PAIR each). A grasp touches with a few of its pairs, so neither binds in practice.
+They are well above MuJoCo Warp's own defaults (48 contacts, 64 rows a world), which it
+recommends lowering for speed. The GPU run will show whether that matters. The warp package (warp-lang, the `warp` extra) compiles its kernels on
 first use, for the GPU or, through LLVM, for the CPU (cached in ~/.cache/warp).
 """
 
