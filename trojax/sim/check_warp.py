@@ -122,6 +122,8 @@ def object_in_root(sim: Sim, pos: np.ndarray, quat: np.ndarray):
 
 
 def _one_grasp(sim: Sim, signs: np.ndarray, mj):
+  """one(mw, dw, dj, obj_pos (3,), obj_quat (4,), R_root_world (3,3), q (J,)) -> GraspReport of
+  one grasp, closed 1 s, then pulled along the six world axes 1 s each (warp_runner vmaps it)."""
   from mujoco import mjx
 
   dt = sim.options.timestep
