@@ -13,13 +13,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import trojax
-from trojax.hand.library import load_description
 from trojax.scene import Scene
 from trojax.sim import build_sim, check_grasps, reference_check_grasps
 from trojax.sim.build import SimOptions
 from trojax.sim.check import SUCCESS, _mat_to_quat
 from trojax.sim.check_warp import object_in_root
-from trojax.sim.grasps import close_until_contact, procedural_box_grasp, with_controls
+from trojax.sim.grasps import with_controls
+
+from simref import box_grasp
 
 HAND = "procedural:1"
 B = 4
@@ -28,12 +29,9 @@ WARP = SimOptions(impl="warp")
 
 @pytest.fixture(scope="module")
 def setup():
-  hand, desc = trojax.load_hand(HAND), load_description(HAND)[0]
-  mesh, T_obj, T_root = procedural_box_grasp(hand, desc)
-  single = Scene.single(mesh, T_obj)
-  q = close_until_contact(hand, T_root, single)
-  T, Q = with_controls(hand, T_root, q)  # the grasp; fingers open; 20 cm back; 1.5 cm down
-  return dict(hand=hand, desc=desc, mesh=mesh, T_obj=T_obj, single=single, T=T, q=Q)
+  g = box_grasp(HAND)
+  T, Q = with_controls(g["hand"], g["T_root"], g["q"])  # the grasp; fingers open; 20 cm back; 1.5 cm down
+  return dict(g, single=Scene.single(g["mesh"], g["T_obj"]), T=T, q=Q)
 
 
 @pytest.fixture(scope="module")

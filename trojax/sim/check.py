@@ -349,11 +349,11 @@ def _runner(hand, description, scene, protocol, opt, signs):
 
 def make_runner(sim: Sim, signs) -> "_Runner":
   """(pos (B,3), quat (B,4), q (B,J)) -> GraspReport (B,), jitted and run in float32."""
-  from mujoco import mjx
-
   if sim.options.impl == "warp":
     from trojax.sim.check_warp import warp_runner
     return warp_runner(sim, signs)
+  from mujoco import mjx
+
   with float32():
     mx = mjx.put_model(sim.model)
     d0 = mjx.make_data(mx)
