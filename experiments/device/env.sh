@@ -16,11 +16,13 @@
 # (2026-12-17: bench_train_step ran on past its limit to the command's). The device copy's git
 # HEAD can be stale: prefix the command with TROJAX_COMMIT=<short hash> for the records.
 # Which job for how much device time (`status`'s budget_left_s; a refused start cost 90-180 s of it
-# on 2026-12-20 and 2026-12-22, when ten refusals took 1,531 s and nothing ran; a warm machine goes
-# back after 30 s idle, so chain calls at once). The GPU dataset is finished (200 of 200 units,
-# 2026-12-21), so data.sh is only for a new one. In order, on one warm machine:
-# ~600 s: train.sh (TRAIN_S=420 SIM_S=0 EXPORT_S=50; evaluations of 2 scenes every EVAL_EVERY=4000
-#   steps, each checkpointed first);
+# on 2026-12-20 and 2026-12-22, when ten refusals took 1,531 s and nothing ran, and again in the
+# session of 2026-12-22 from 03:45 UTC, when eight took 1,246 s; a warm machine goes back after
+# 30 s idle, so chain calls at once). The GPU dataset is finished (200 of 200 units, 2026-12-21),
+# so data.sh is only for a new one. In order, on one warm machine:
+# ~500 s: `train.sh; PRESETS=10M PROFILE_S=100 bash experiments/device/profile.sh` in one call
+#   (TRAIN_S=360 SIM_S=0 EXPORT_S=40 EVAL_EVERY=3000: evaluations of 2 scenes every 3000 steps,
+#   each checkpointed first; then a 10M sampling call's kernels by time, issue 6);
 # ~30 s: `bash experiments/device/warp.sh` carrying [".warp1"], then again carrying [".warp2"]
 #   (MuJoCo Warp's two parts; warp.sh says how to make them);
 # ~450 s: sim.sh (warp and JAX force checks at 4096), carrying [".whl", ".gpucache"].
