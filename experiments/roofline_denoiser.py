@@ -94,5 +94,6 @@ def main(argv=None) -> None:
   benchlib.record("Denoiser roofline: the edge features' HBM traffic against issue 6's 50% (analytic)",
                   text + note)
 
+
 if __name__ == "__main__":
   main()
