@@ -18,8 +18,9 @@ Capacity: MuJoCo Warp allocates contacts for all worlds at once (`naconmax`, one
 constraint rows per world (`njmax`); both are sized from the model's contact pairs
 (CONTACTS_PER_PAIR each). A grasp touches with a few of its pairs, so neither binds in practice.
 They are well above MuJoCo Warp's own defaults (48 contacts, 64 rows a world), which it
-recommends lowering for speed. The GPU run will show whether that matters. The warp package (warp-lang, the `warp` extra) compiles its kernels on
-first use, for the GPU or, through LLVM, for the CPU (cached in ~/.cache/warp).
+recommends lowering for speed; the GPU run will show whether that matters. The warp package
+(warp-lang, the `warp` extra) compiles its kernels on first use, for the GPU or, through LLVM,
+for the CPU (cached in ~/.cache/warp).
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ import numpy as np
 
 from trojax.errors import TrojaxError
 from trojax.sim.build import Sim
-from trojax.sim.check import (_DIRECTIONS, CLOSE_S, FORCE_PER_KG, FORCE_S, _pair_depths, _qpos,
-                              _touching_geoms, capped_step, float32, force_report)
+from trojax.sim.check import (_DIRECTIONS, CLOSE_S, FORCE_PER_KG, FORCE_S, _mat_to_quat, _pair_depths,
+                              _qpos, _touching_geoms, capped_step, float32, force_report)
 from trojax.sim.closing import protocol_targets
 
 CONTACTS_PER_PAIR = 4  # contact points MuJoCo Warp may report for one convex pair (multi-contact)
@@ -114,11 +115,7 @@ def object_in_root(sim: Sim, pos: np.ndarray, quat: np.ndarray):
   R_rw = R_wr.reshape(B, 3, 3).transpose(0, 2, 1)
   T_wo = np.asarray(sim.scene.T_world_object, np.float64)
   p = np.einsum("bij,bj->bi", R_rw, T_wo[:3, 3] - pos)
-  R = R_rw @ T_wo[:3, :3]
-  q = np.zeros((B, 4))
-  for b in range(B):
-    mujoco.mju_mat2Quat(q[b], np.ascontiguousarray(R[b]).reshape(9))
-  return p, q, R_rw
+  return p, _mat_to_quat(R_rw @ T_wo[:3, :3]), R_rw
 
 
 def _one_grasp(sim: Sim, signs: np.ndarray, mj):
