@@ -2,7 +2,7 @@
 
   python experiments/bench_train.py --preset 10M --data DIR [--steps 300] [--out runs/bench_train]
       [--vqvae-steps N | --init CKPT] [--time-limit S] [--eval-every K --eval-scenes S --eval-grasps G]
-      [--export DIR [--export-dtype int8|bfloat16|float32]]
+      [--checkpoint-every K --keep N] [--export DIR [--export-dtype int8|bfloat16|float32]]
 
 Optionally pretrains the VQ-VAE (`--vqvae-steps`, then frozen) or starts from a checkpoint's
 parameters (`--init`, e.g. the shipped "10M": a full checkpoint, 130 MB with AdamW's state, cannot
@@ -69,6 +69,9 @@ def main(argv=None) -> int:
   p.add_argument("--eval-every", type=int, default=0, help="MJX evaluation every K steps (0: none)")
   p.add_argument("--eval-scenes", type=int, default=2)
   p.add_argument("--eval-grasps", type=int, default=16)
+  p.add_argument("--checkpoint-every", type=int, default=0,
+                 help="denoiser checkpoints every K steps (0: only at the end and at evaluations)")
+  p.add_argument("--keep", type=int, default=1, help="the last N denoiser checkpoints are kept")
   p.add_argument("--export", help="write the last checkpoint's parameters into this folder")
   p.add_argument("--export-dtype", default="int8", choices=checkpoint.EXPORT_DTYPES)
   p.add_argument("--progress", action="store_true", help="progress bars (off: log lines only)")
@@ -90,7 +93,8 @@ def main(argv=None) -> int:
                            scenes=a.eval_scenes, grasps=a.eval_grasps)
   cfg = dataclasses.replace(base, steps=a.steps, data=data, init=init, time_limit_s=a.time_limit,
                             eval=ev, log=logc,
-                            checkpoint=dataclasses.replace(base.checkpoint, every=a.steps, keep=1))
+                            checkpoint=dataclasses.replace(base.checkpoint, every=a.checkpoint_every or a.steps,
+                                                           keep=a.keep))
   res = train(cfg, out / "diffusion")
   wall = time.perf_counter() - t0
   recs = _records(out / "diffusion", "train")
