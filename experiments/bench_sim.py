@@ -131,6 +131,8 @@ def main(argv=None) -> None:
   p.add_argument("--c-only", action="store_true", help="C MuJoCo rows only (no MJX compile)")
   p.add_argument("--impls", nargs="+", default=["jax"], choices=["jax", "warp"],
                  help="MJX implementations, each a row per batch (warp: force protocol only)")
+  p.add_argument("--warp-contacts", type=int, nargs="+", default=[None],
+                 help="warp rows: contacts allocated a world, a row each (SimOptions.warp_contacts; default: per pair)")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   opt = SimOptions(max_contact_points=args.max_contact_points, max_geom_pairs=args.max_geom_pairs,
@@ -149,10 +151,12 @@ def main(argv=None) -> None:
         if impl == "warp" and protocol != "force":
           continue  # MuJoCo Warp runs the force protocol only (trojax.sim.check_warp)
         for b in args.batches:
-          sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct,
-                                                    args.repeats, dataclasses.replace(opt, impl=impl))
-          rows.append([name, impl, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
-          print(rows[-1], summary, flush=True)
+          for cap in (args.warp_contacts if impl == "warp" else [None]):
+            o = dataclasses.replace(opt, impl=impl, warp_contacts=cap)
+            sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct, args.repeats, o)
+            label = impl if cap is None else f"{impl}, {cap} contacts a world"
+            rows.append([name, label, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
+            print(rows[-1], summary, flush=True)
       for n in args.c_workers:
         b = max(args.batches)
         sec, rate = bench_c(hand, desc, scene, protocol, b, args.distinct, n, opt)

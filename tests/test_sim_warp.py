@@ -17,7 +17,7 @@ from trojax.scene import Scene
 from trojax.sim import build_sim, check_grasps, reference_check_grasps
 from trojax.sim.build import SimOptions
 from trojax.sim.check import SUCCESS, _mat_to_quat
-from trojax.sim.check_warp import object_in_root
+from trojax.sim.check_warp import CONTACTS_PER_PAIR, object_in_root, warp_runner
 from trojax.sim.grasps import with_controls
 
 from simref import box_grasp
@@ -84,6 +84,22 @@ def test_warp_runs_the_force_protocol_only(setup):
     check_grasps(setup["hand"], table, setup["T"], setup["q"], protocol="clutter", batch_size=B, options=WARP)
   with pytest.raises(trojax.TrojaxError, match="SimOptions.impl"):
     SimOptions(impl="cuda")
+
+
+def test_warp_contacts_sets_the_allocation(setup):
+  """SimOptions.warp_contacts replaces the per-pair sizing of MuJoCo Warp's contact pool (for
+  every world) and of its constraint rows (4 a contact, for pyramidal cones, plus equalities and
+  limits); nothing is stepped."""
+  signs = np.ones(setup["hand"].num_joints)
+  for cap in (None, 6):
+    sim = build_sim(setup["hand"], setup["desc"], setup["single"], "force", SimOptions(impl="warp", warp_contacts=cap))
+    per_world = cap or int(sim.model.npair) * CONTACTS_PER_PAIR
+    d = warp_runner(sim, signs)._data(3)
+    assert d._impl.naconmax == 3 * per_world
+    assert d._impl.njmax == 4 * per_world + 6 * int(sim.model.neq) + int(sim.model.njnt)
+  assert int(sim.model.npair) * CONTACTS_PER_PAIR != 6  # the two sizings differ
+  with pytest.raises(trojax.TrojaxError, match="SimOptions.warp_contacts"):
+    SimOptions(warp_contacts=0)
 
 
 def _quat_mat(q) -> np.ndarray:

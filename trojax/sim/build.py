@@ -130,12 +130,15 @@ class SimOptions:
   object_angular_damping: float = 0.5  # 1/s (Isaac Gym's actor default)
   object_max_angular_velocity: float = 64.0  # rad/s (Isaac Gym's actor default), enforced per step
   impl: str = "jax"  # MJX implementation of the check's steps: "jax", or "warp" (force protocol; trojax.sim.check)
+  warp_contacts: int | None = None  # impl="warp": contacts allocated a world (None: 4 per contact pair)
 
   def __post_init__(self):
     for name, allowed in (("cone", ("elliptic", "pyramidal")), ("hand_geometry", ("fit", "hull")),
                           ("obstacle_geometry", ("exact", "box")), ("impl", ("jax", "warp"))):
       if getattr(self, name) not in allowed:
         raise TrojaxError(f"SimOptions.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
+    if self.warp_contacts is not None and self.warp_contacts < 1:
+      raise TrojaxError(f"SimOptions.warp_contacts: must be at least 1 (or None), got {self.warp_contacts}")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -15,10 +15,13 @@ MJX's JAX collision of the same model: MuJoCo Warp keeps contacts in one buffer 
 and the two queries per grasp cost nothing beside its 1400 steps.
 
 Capacity: MuJoCo Warp allocates contacts for all worlds at once (`naconmax`, one pool) and
-constraint rows per world (`njmax`); both are sized from the model's contact pairs
-(CONTACTS_PER_PAIR each). A grasp touches with a few of its pairs, so neither binds in practice.
-They are well above MuJoCo Warp's own defaults (48 contacts, 64 rows a world), which it
-recommends lowering for speed; the GPU run will show whether that matters. The warp package
+constraint rows per world (`njmax`). By default both are sized from the model's contact pairs
+(CONTACTS_PER_PAIR each), which no grasp approaches: Shadow against the bench's mesh has 21 pairs,
+so 84 contacts and about 400 rows a world, where C MuJoCo's peaks over bench_sim's 32 grasps were
+13 contacts and 39 rows (experiments/warp_capacity.py, 2026-12-22). MuJoCo Warp's kernels run over
+what is allocated, so `SimOptions.warp_contacts` sets a tighter number of contacts a world (rows
+follow from it). Contacts beyond it are dropped (MuJoCo Warp warns of the overflow), which changes
+the physics: choose it from warp_capacity's peaks with a margin, and compare outcomes. The warp package
 (warp-lang, the `warp` extra) compiles its kernels on first use, for the GPU or, through LLVM,
 for the CPU (cached in ~/.cache/warp).
 """
@@ -74,13 +77,14 @@ class WarpRunner:
     self.compiled: dict[int, object] = {}
 
   def _data(self, batch: int):
-    """Warp Data sized for `batch` worlds: contacts for every pair of every world, and rows for
-    all of them (pyramidal cones need 2 (condim - 1) = 4 per contact), the equalities and limits."""
+    """Warp Data sized for `batch` worlds: contacts for every pair of every world (or
+    SimOptions.warp_contacts a world), and rows for all of them (pyramidal cones need
+    2 (condim - 1) = 4 per contact), the equalities and limits."""
     from mujoco import mjx
 
     if batch not in self.data:
       m = self.sim.model
-      per_world = max(1, int(m.npair)) * CONTACTS_PER_PAIR
+      per_world = self.sim.options.warp_contacts or max(1, int(m.npair)) * CONTACTS_PER_PAIR
       njmax = 4 * per_world + 6 * int(m.neq) + int(m.njnt)
       with float32():
         self.data[batch] = mjx.make_data(m, impl="warp", naconmax=batch * per_world, njmax=njmax)
