@@ -37,21 +37,23 @@ def main(argv=None) -> None:
   for name in ("batches", "batch"):
     if getattr(a, name) < 1:
       raise SystemExit(f"--{name}: must be >= 1, got {getattr(a, name)}")
-  read = sorted((checkpoint.read(c) for c in a.checkpoints), key=lambda r: int(r[1].get("step", 0)))
-  cfg = run_config(read[0][1], a.data, "loss_curve")
+  # (label, (folder, meta, arrays)) by step; a label: a name as given ("10M"), a path by its last part.
+  read = sorted(((c if "/" not in c else Path(c).name, checkpoint.read(c)) for c in a.checkpoints),
+                key=lambda r: int(r[1][1].get("step", 0)))
+  cfg = run_config(read[0][1][1], a.data, "loss_curve")
   views = split(cfg)
   fixed = []
   for view in views:  # the same rows for every checkpoint
     stream = view.batches(global_batch=a.batch, seed=cfg.data.seed)
     fixed.append([stream.next_batch() for _ in range(a.batches)])
   rows = []
-  for ckpt, meta, _ in tqdm(read, desc="checkpoints"):
+  for label, (ckpt, meta, _) in tqdm(read, desc="checkpoints"):
     other = run_config(meta, a.data, "loss_curve")
     if (other.data, other.seed) != (cfg.data, cfg.seed):
-      raise SystemExit(f"--checkpoints: {ckpt} has another data split or seed than {read[0][0]}")
+      raise SystemExit(f"--checkpoints: {ckpt} has another data split or seed than {read[0][1][0]}")
     params = trojax.load_checkpoint(ckpt)
     losses = [held_out_loss(params, batches, cfg.seed) for batches in fixed]
-    rows.append([str(meta.get("step")), str(ckpt), f"{losses[0]:.4f}", f"{losses[1]:.4f}"])
+    rows.append([str(meta.get("step")), label, f"{losses[0]:.4f}", f"{losses[1]:.4f}"])
     print(rows[-1], flush=True)
   text = benchlib.table(["step", "checkpoint", "training rows' loss", "held-out rows' loss"], rows)
   benchlib.record(f"Diffusion loss against steps ({benchlib.device_name()})", text +

@@ -51,8 +51,8 @@ def gpu_split(tmp_path_factory):
 
 
 def test_the_shipped_model_beats_its_initialisation_on_training_and_held_out_objects(gpu_split):
-  """Measured (CPU, 2026-12-21): loss ~0.13 on training rows and ~0.18 on held-out objects'
-  rows, against ~1.97 for the initialisation on the same batches and noise."""
+  """Measured (CPU, 2026-12-22, experiments/loss_curve.py): loss ~0.085 on training rows and
+  ~0.21 on held-out objects' rows, against ~1.97 for the initialisation."""
   cfg, (train, held) = gpu_split
   assert (len(train), len(held)) == (1016, 79)  # the split trojax.weights describes
   trained = trojax.load_checkpoint("10M")

@@ -5,7 +5,10 @@
 # then the 10M denoiser with a cosine decay over STEPS) keeps a checkpoint every EVERY steps; each
 # comes back as an int8 export (11.5 MB, a tar each), and `experiments/bench_checkpoint.py` checks
 # every one on the same held-out scenes on the CPU afterwards. 6 tars + the log + the table: $OUT's
-# 8 files. TRAIN_S: the training's limit (the denoiser stops 60 s before it).
+# 8 files, but only about 64 MB come back in all: on 2026-12-22 the sixth tar (step 18000) was
+# left out, and a second call on the still-warm machine fetched it from /tmp/exp
+# (`tar cf $OUT/step_000018000.tar -C /tmp/exp/step_000018000 .`). TRAIN_S: the training's limit
+# (the denoiser stops 60 s before it). 351 s on the H100 for the defaults (2026-12-22).
 TRAIN_S=${TRAIN_S:-480} STEPS=${STEPS:-18000} EVERY=${EVERY:-3000}
 . experiments/device/env.sh
 nvidia-smi -L; date

@@ -5,7 +5,8 @@
 # The force check on MJX's two implementations (issue 4), Shadow against the pybullet mesh, the
 # same grasps at 4096: the protocol's elliptic cones on warp (its first call compiles MuJoCo
 # Warp's kernels), then pyramidal cones on warp and on JAX (the baseline: 186 grasps/s on the
-# H200 on 2026-12-21; the JAX elliptic run at 4096 has never ended inside its limit). Each in its
+# H200 on 2026-12-21; the JAX elliptic run at 4096 has never ended inside its limit, and the
+# pyramidal one ran past 100 s on the H100 on 2026-12-22, hence 150). Each in its
 # own process, so that one that runs out its limit costs only its row.
 . experiments/device/env.sh
 . experiments/device/warp.sh || exit $?
@@ -17,5 +18,5 @@ run() {  # name, limit s, bench_sim arguments
 }
 run warp_elliptic ${WARP_S:-180} --batches 4096 --cone elliptic --impls warp
 run warp_pyramidal ${PYR_S:-100} --batches 4096 --cone pyramidal --impls warp
-run jax_pyramidal ${JAX_S:-100} --batches 4096 --cone pyramidal --impls jax
+run jax_pyramidal ${JAX_S:-150} --batches 4096 --cone pyramidal --impls jax
 nvidia-smi --query-gpu=memory.used,memory.total --format=csv

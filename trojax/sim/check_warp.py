@@ -16,12 +16,14 @@ and the two queries per grasp cost nothing beside its 1400 steps.
 
 Capacity: MuJoCo Warp allocates contacts for all worlds at once (`naconmax`, one pool) and
 constraint rows per world (`njmax`). By default both are sized from the model's contact pairs
-(CONTACTS_PER_PAIR each), which no grasp approaches: Shadow against the bench's mesh has 21 pairs,
-so 84 contacts and about 400 rows a world, where C MuJoCo's peaks over bench_sim's 32 grasps were
-13 contacts and 39 rows (experiments/warp_capacity.py, 2026-12-22). MuJoCo Warp's kernels run over
-what is allocated, so `SimOptions.warp_contacts` sets a tighter number of contacts a world (rows
-follow from it). Contacts beyond it are dropped (MuJoCo Warp warns of the overflow), which changes
-the physics: choose it from warp_capacity's peaks with a margin, and compare outcomes. The warp package
+(CONTACTS_PER_PAIR each), which no grasp approaches: Shadow against bench_sim's mesh has 21
+pairs, so 84 contacts and about 400 rows a world, where C MuJoCo's peaks over bench_sim's 32
+grasps are 10 contacts and 30 rows (experiments/warp_capacity.py, 2026-12-22).
+`SimOptions.warp_contacts` sets a number of contacts a world instead (rows follow from it), for
+memory at large batches: on the H100 (2026-12-22, 4096 Shadow grasps) 24 and 48 a world ran as
+fast as 84 (1,702 and 1,682 grasps/s against 1,667) with the same outcomes, so the allocation is
+not what bounds the speed. Contacts beyond it are dropped (MuJoCo Warp warns of the overflow),
+which changes the physics: choose it from warp_capacity's peaks with a margin. The warp package
 (warp-lang, the `warp` extra) compiles its kernels on first use, for the GPU or, through LLVM,
 for the CPU (cached in ~/.cache/warp).
 """
