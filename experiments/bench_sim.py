@@ -45,7 +45,7 @@ import trojax  # noqa: E402
 from trojax.errors import TrojaxError  # noqa: E402
 from trojax.scene import Scene, library_mesh, random_hull  # noqa: E402
 from trojax.sim import check as check_mod  # noqa: E402
-from trojax.sim.build import SimOptions  # noqa: E402
+from trojax.sim.build import WARP_GRAPH_MODES, SimOptions  # noqa: E402
 from trojax.sim.grasps import approach_grasps  # noqa: E402
 
 STEPS = {"force": 1400, "clutter": 400}
@@ -133,6 +133,8 @@ def main(argv=None) -> None:
                  help="MJX implementations, each a row per batch (warp: force protocol only)")
   p.add_argument("--warp-contacts", type=int, nargs="+", default=[None],
                  help="warp rows: contacts allocated a world, a row each (SimOptions.warp_contacts; default: per pair)")
+  p.add_argument("--warp-graph", nargs="+", default=[None], choices=[None, *WARP_GRAPH_MODES],
+                 help="warp rows: CUDA graph capture modes, a row each (SimOptions.warp_graph; default: MJX's)")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   opt = SimOptions(max_contact_points=args.max_contact_points, max_geom_pairs=args.max_geom_pairs,
@@ -151,10 +153,12 @@ def main(argv=None) -> None:
         if impl == "warp" and protocol != "force":
           continue  # MuJoCo Warp runs the force protocol only (trojax.sim.check_warp)
         for b in args.batches:
-          for cap in (args.warp_contacts if impl == "warp" else [None]):
-            o = dataclasses.replace(opt, impl=impl, warp_contacts=cap)
+          warp_rows = [(c, g) for c in args.warp_contacts for g in args.warp_graph]
+          for cap, graph in (warp_rows if impl == "warp" else [(None, None)]):
+            o = dataclasses.replace(opt, impl=impl, warp_contacts=cap, warp_graph=graph)
             sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct, args.repeats, o)
-            label = impl if cap is None else f"{impl}, {cap} contacts a world"
+            label = ", ".join([impl] + ([f"{cap} contacts a world"] if cap else []) +
+                              ([f"graph {graph}"] if graph else []))
             rows.append([name, label, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
             print(rows[-1], summary, flush=True)
       for n in args.c_workers:

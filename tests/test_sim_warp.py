@@ -102,6 +102,21 @@ def test_warp_contacts_sets_the_allocation(setup):
     SimOptions(warp_contacts=0)
 
 
+def test_warp_graph_picks_mjx_graph_mode(setup):
+  """SimOptions.warp_graph reaches the MuJoCo Warp model MJX steps; None keeps MJX's choice (JAX
+  capture on the CPU)."""
+  import warp
+
+  modes = {}
+  for graph in (None, "NONE", "WARP_STAGED"):
+    sim = build_sim(setup["hand"], setup["desc"], setup["single"], "force", SimOptions(impl="warp", warp_graph=graph))
+    modes[graph] = warp_runner(sim, np.ones(setup["hand"].num_joints)).mw.opt._impl.graph_mode
+  assert modes == {None: warp.JaxCallableGraphMode.JAX, "NONE": warp.JaxCallableGraphMode.NONE,
+                   "WARP_STAGED": warp.JaxCallableGraphMode.WARP_STAGED}
+  with pytest.raises(trojax.TrojaxError, match="SimOptions.warp_graph"):
+    SimOptions(warp_graph="cuda")
+
+
 def _quat_mat(q) -> np.ndarray:
   import mujoco
 

@@ -99,6 +99,10 @@ from trojax.scene.scene import Scene
 PROTOCOLS = ("force", "clutter")
 
 
+# warp.JaxCallableGraphMode's names: who captures MuJoCo Warp's step as a CUDA graph, if anyone.
+WARP_GRAPH_MODES = ("NONE", "JAX", "WARP", "WARP_STAGED", "WARP_STAGED_EX")
+
+
 @dataclasses.dataclass(frozen=True)
 class SimOptions:
   """Simulation settings (defaults as documented in the module docstring)."""
@@ -131,12 +135,16 @@ class SimOptions:
   object_max_angular_velocity: float = 64.0  # rad/s (Isaac Gym's actor default), enforced per step
   impl: str = "jax"  # MJX implementation of the check's steps: "jax", or "warp" (force protocol; trojax.sim.check)
   warp_contacts: int | None = None  # impl="warp": contacts allocated a world (None: 4 per contact pair)
+  warp_graph: str | None = None  # impl="warp": CUDA graph capture (warp.JaxCallableGraphMode name; None: MJX's)
 
   def __post_init__(self):
     for name, allowed in (("cone", ("elliptic", "pyramidal")), ("hand_geometry", ("fit", "hull")),
                           ("obstacle_geometry", ("exact", "box")), ("impl", ("jax", "warp"))):
       if getattr(self, name) not in allowed:
         raise TrojaxError(f"SimOptions.{name}: expected one of {allowed}, got {getattr(self, name)!r}")
+    if self.warp_graph not in (None,) + WARP_GRAPH_MODES:
+      raise TrojaxError(f"SimOptions.warp_graph: expected None or one of {WARP_GRAPH_MODES}, "
+                        f"got {self.warp_graph!r}")
     if self.warp_contacts is not None and self.warp_contacts < 1:
       raise TrojaxError(f"SimOptions.warp_contacts: must be at least 1 (or None), got {self.warp_contacts}")
 

@@ -23,7 +23,14 @@ grasps are 10 contacts and 30 rows (experiments/warp_capacity.py, 2026-12-22).
 memory at large batches: on the H100 (2026-12-22, 4096 Shadow grasps) 24 and 48 a world ran as
 fast as 84 (1,702 and 1,682 grasps/s against 1,667) with the same outcomes, so the allocation is
 not what bounds the speed. Contacts beyond it are dropped (MuJoCo Warp warns of the overflow),
-which changes the physics: choose it from warp_capacity's peaks with a margin. The warp package
+which changes the physics: choose it from warp_capacity's peaks with a margin.
+
+Graphs: inside the check's lax.scan MJX calls MuJoCo Warp once a step through a JAX FFI call,
+which by default on a GPU lets Warp capture the step as a CUDA graph and replay it while the
+buffers' addresses match (GraphMode.WARP; JAX on the CPU). At 4096 Shadow grasps a step costs
+about 0.9 ms besides 0.2 us a world (H100, 2026-12-22). `SimOptions.warp_graph` picks another
+mode (e.g. "WARP_STAGED": fixed staging buffers, so one graph replays whatever XLA's loop does),
+for bench_sim to compare. The warp package
 (warp-lang, the `warp` extra) compiles its kernels on first use, for the GPU or, through LLVM,
 for the CPU (cached in ~/.cache/warp).
 """
@@ -50,11 +57,13 @@ def warp_runner(sim: Sim, signs) -> "WarpRunner":
   if sim.protocol != "force":
     raise TrojaxError(f"SimOptions.impl='warp': only protocol='force' runs on MuJoCo Warp "
                       f"(got {sim.protocol!r}); use impl='jax' (trojax.sim.check_warp)")
-  _import_warp()
+  warp = _import_warp()
+  graph = sim.options.warp_graph
+  kw = {} if graph is None else {"graph_mode": warp.JaxCallableGraphMode[graph]}
   with float32():
     mj = mjx.put_model(sim.model)  # the JAX model, for the contact queries
     dj = mjx.make_data(mj)
-    mw = mjx.put_model(sim.model, impl="warp")
+    mw = mjx.put_model(sim.model, impl="warp", **kw)
   one = _one_grasp(sim, np.asarray(signs), mj)
   batched = jax.jit(jax.vmap(one, in_axes=(None, None, None, 0, 0, 0, 0)))
   return WarpRunner(sim, batched, mw, dj)
