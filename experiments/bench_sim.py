@@ -132,9 +132,11 @@ def main(argv=None) -> None:
   p.add_argument("--impls", nargs="+", default=["jax"], choices=["jax", "warp"],
                  help="MJX implementations, each a row per batch (warp: force protocol only)")
   p.add_argument("--warp-contacts", type=int, nargs="+", default=[None],
-                 help="warp rows: contacts allocated a world, a row each (SimOptions.warp_contacts; default: per pair)")
+                 help="warp rows: contacts allocated a world, a row each (SimOptions.warp_contacts; "
+                      "default: 4 per pair)")
   p.add_argument("--warp-graph", nargs="+", default=[None], choices=[None, *WARP_GRAPH_MODES],
-                 help="warp rows: CUDA graph capture modes, a row each (SimOptions.warp_graph; default: MJX's)")
+                 help="warp rows: CUDA graph capture modes, a row each (SimOptions.warp_graph; "
+                      "default: MJX's)")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   opt = SimOptions(max_contact_points=args.max_contact_points, max_geom_pairs=args.max_geom_pairs,
@@ -156,7 +158,8 @@ def main(argv=None) -> None:
           warp_rows = [(c, g) for c in args.warp_contacts for g in args.warp_graph]
           for cap, graph in (warp_rows if impl == "warp" else [(None, None)]):
             o = dataclasses.replace(opt, impl=impl, warp_contacts=cap, warp_graph=graph)
-            sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct, args.repeats, o)
+            sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct,
+                                                      args.repeats, o)
             label = ", ".join([impl] + ([f"{cap} contacts a world"] if cap else []) +
                               ([f"graph {graph}"] if graph else []))
             rows.append([name, label, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])

@@ -2,6 +2,7 @@
 of the same grasps at the default and at fewer iterations, per friction cone.
 
   python experiments/solver_iterations.py [--hands allegro shadow] [--grasps 128] [--fewer 4]
+      [--fewer-ls N] [--cones pyramidal elliptic]
 
 Why: on the GPU the MJX check is latency-bound (bench_sim: 25 ms a step at 256 grasps), and a
 vmapped solver loop runs until its slowest grasp stops, so fewer iterations are a speed lever
@@ -30,9 +31,9 @@ from trojax.sim.build import SimOptions  # noqa: E402
 from trojax.sim.check import reference_check_grasps  # noqa: E402
 
 
-def outcomes(hand, desc, scene, T, q, cone: str, iterations: int):
+def outcomes(hand, desc, scene, T, q, cone: str, iterations: int, ls_iterations: int):
   opt = SimOptions(cone=cone, impratio=10.0 if cone == "elliptic" else 1.0,
-                   iterations=iterations, ls_iterations=iterations)
+                   iterations=iterations, ls_iterations=ls_iterations)
   r = reference_check_grasps(hand, scene, T, q, protocol="force", options=opt, description=desc)
   return np.asarray(r.success), np.asarray(r.displacement)
 
@@ -41,11 +42,15 @@ def main(argv=None) -> None:
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--hands", nargs="+", default=["allegro", "shadow"])
   p.add_argument("--grasps", type=int, default=128, help="grasps per hand and standoff")
-  p.add_argument("--fewer", type=int, default=4, help="the reduced Newton = line-search iterations")
+  p.add_argument("--fewer", type=int, default=4, help="the reduced Newton (and line-search) iterations")
+  p.add_argument("--fewer-ls", type=int, default=None,
+                 help="the reduced line-search iterations (default: --fewer)")
+  p.add_argument("--cones", nargs="+", default=["pyramidal", "elliptic"], choices=["pyramidal", "elliptic"])
   p.add_argument("--object", default="pybullet_random/000")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   full = SimOptions.iterations
+  ls = args.fewer if args.fewer_ls is None else args.fewer_ls
   mesh, object_name = target_object(args.object)
   scene = Scene.tabletop(mesh, key=jax.random.key(0))
   rows = []
@@ -55,19 +60,20 @@ def main(argv=None) -> None:
       continue
     for standoff in (0.0, 0.005):
       T, q = grasps(hand, desc, scene, args.grasps, args.grasps, seed=1, standoff=standoff)
-      for cone in ("pyramidal", "elliptic"):
+      for cone in args.cones:
         t0 = time.perf_counter()
-        sa, da = outcomes(hand, desc, scene, T, q, cone, full)
-        sb, db = outcomes(hand, desc, scene, T, q, cone, args.fewer)
+        sa, da = outcomes(hand, desc, scene, T, q, cone, full, full)
+        sb, db = outcomes(hand, desc, scene, T, q, cone, args.fewer, ls)
         rows.append([name, standoff * 1e3, cone, f"{sa.sum()}/{len(sa)}", f"{sb.sum()}/{len(sb)}",
                      float(np.mean(sa == sb)), float(np.median(np.abs(da - db)) * 1e3),
                      (time.perf_counter() - t0) / (2 * len(sa)) * 1e3])
         print(rows[-1], flush=True)
   text = benchlib.table(["hand", "standoff mm", "cone", f"success {full}/{full}",
-                         f"success {args.fewer}/{args.fewer}", "outcomes agree",
+                         f"success {args.fewer}/{ls}", "outcomes agree",
                          "median |displacement change| mm", "ms per grasp (C, 1 core)"], rows)
   note = (f"\n\nC MuJoCo (float64), force protocol, object {object_name} ({scene.target.mass * 1e3:.0f} g); "
-          f"Newton = line-search iterations {full} (default) against {args.fewer}; approach grasps, seed 1.")
+          f"Newton / line-search iterations {full}/{full} (default) against {args.fewer}/{ls}; "
+          f"approach grasps, seed 1.")
   benchlib.record("Force check: solver iterations (C MuJoCo)", text + note, out=args.out)
 
 

@@ -92,7 +92,8 @@ def test_warp_contacts_sets_the_allocation(setup):
   limits); nothing is stepped."""
   signs = np.ones(setup["hand"].num_joints)
   for cap in (None, 6):
-    sim = build_sim(setup["hand"], setup["desc"], setup["single"], "force", SimOptions(impl="warp", warp_contacts=cap))
+    sim = build_sim(setup["hand"], setup["desc"], setup["single"], "force",
+                    SimOptions(impl="warp", warp_contacts=cap))
     per_world = cap or int(sim.model.npair) * CONTACTS_PER_PAIR
     d = warp_runner(sim, signs)._data(3)
     assert d._impl.naconmax == 3 * per_world
@@ -109,7 +110,8 @@ def test_warp_graph_picks_mjx_graph_mode(setup):
 
   modes = {}
   for graph in (None, "NONE", "WARP_STAGED"):
-    sim = build_sim(setup["hand"], setup["desc"], setup["single"], "force", SimOptions(impl="warp", warp_graph=graph))
+    sim = build_sim(setup["hand"], setup["desc"], setup["single"], "force",
+                    SimOptions(impl="warp", warp_graph=graph))
     modes[graph] = warp_runner(sim, np.ones(setup["hand"].num_joints)).mw.opt._impl.graph_mode
   assert modes == {None: warp.JaxCallableGraphMode.JAX, "NONE": warp.JaxCallableGraphMode.NONE,
                    "WARP_STAGED": warp.JaxCallableGraphMode.WARP_STAGED}
