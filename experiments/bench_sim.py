@@ -145,6 +145,7 @@ def main(argv=None) -> None:
                    impratio=10.0 if args.cone == "elliptic" else 1.0)
   mesh, object_name = target_object(args.object)
   scene = Scene.tabletop(mesh, key=jax.random.key(0))
+  warp_rows = [(c, g) for c in args.warp_contacts for g in args.warp_graph]  # a row each
   rows = []
   for name in args.hands:
     hand, desc = load(name)
@@ -155,7 +156,6 @@ def main(argv=None) -> None:
         if impl == "warp" and protocol != "force":
           continue  # MuJoCo Warp runs the force protocol only (trojax.sim.check_warp)
         for b in args.batches:
-          warp_rows = [(c, g) for c in args.warp_contacts for g in args.warp_graph]
           for cap, graph in (warp_rows if impl == "warp" else [(None, None)]):
             o = dataclasses.replace(opt, impl=impl, warp_contacts=cap, warp_graph=graph)
             sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct,

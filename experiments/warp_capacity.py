@@ -28,26 +28,28 @@ from bench_sim import grasps, load, target_object  # noqa: E402
 
 
 def peaks(hand, desc, scene, T, q, opt):
-  """(contacts, rows) peaks of each grasp over its whole check, C MuJoCo, one process."""
+  """(contacts, rows) peaks of each grasp over its whole check, C MuJoCo, one process: one
+  reference call for the batch, which steps the grasps one after another, each on its own MjData."""
   import mujoco
 
   from trojax.sim import check
 
-  step, out, cur = mujoco.mj_step, [], [0, 0]
+  step, data, out = mujoco.mj_step, [None], []
 
   def counting(m, d):  # the reference loop's only stepping call; this process only
     step(m, d)
-    cur[0], cur[1] = max(cur[0], d.ncon), max(cur[1], d.nefc)
+    if d is not data[0]:  # the next grasp (holding d keeps its id from being reused)
+      data[0] = d
+      out.append([0, 0])
+    out[-1][0], out[-1][1] = max(out[-1][0], d.ncon), max(out[-1][1], d.nefc)
 
   mujoco.mj_step = counting
   try:
-    for g in range(len(T)):
-      cur[:] = [0, 0]
-      check.reference_check_grasps(hand, scene, T[g:g + 1], q[g:g + 1], protocol="force",
-                                   options=opt, description=desc)
-      out.append(tuple(cur))
+    check.reference_check_grasps(hand, scene, T, q, protocol="force", options=opt, description=desc)
   finally:
     mujoco.mj_step = step
+  if len(out) != len(T):
+    raise SystemExit(f"warp_capacity: stepped {len(out)} MjData for {len(T)} grasps")
   return np.asarray(out)
 
 

@@ -30,9 +30,10 @@ which by default on a GPU lets Warp capture the step as a CUDA graph and replay 
 buffers' addresses match (GraphMode.WARP; JAX on the CPU). At 4096 Shadow grasps a step costs
 about 0.9 ms besides 0.2 us a world (H100, 2026-12-22). `SimOptions.warp_graph` picks another
 mode (e.g. "WARP_STAGED": fixed staging buffers, so one graph replays whatever XLA's loop does),
-for bench_sim to compare. The warp package
-(warp-lang, the `warp` extra) compiles its kernels on first use, for the GPU or, through LLVM,
-for the CPU (cached in ~/.cache/warp).
+for bench_sim to compare.
+
+The warp package (warp-lang, the `warp` extra) compiles its kernels on first use, for the GPU
+or, through LLVM, for the CPU (cached in ~/.cache/warp).
 """
 
 from __future__ import annotations
