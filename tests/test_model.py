@@ -16,6 +16,7 @@ from trojax.model.presets import NOMINAL
 from trojax.sample import Grasps, denoise
 
 from hands import random_configs
+from kernels import edge_softmax
 
 ONE_LINK_URDF = """<robot name="paddle">
  <link name="palm"><collision><geometry><box size="0.08 0.1 0.02"/></geometry></collision></link>
@@ -141,13 +142,33 @@ def test_padded_links_change_no_real_output(tiny, scene_nodes, hand):
   assert np.all(np.asarray(out)[pad] == 0)
 
 
-def test_dense_and_factored_edge_attention_agree(tiny, scene_nodes, hand):
+@pytest.mark.parametrize("mode,kernel", [("dense", None), ("fused", "reference"), ("fused", "interpret")])
+def test_edge_attention_orders_agree(mode, kernel, tiny, scene_nodes, hand, monkeypatch):
+  """Every evaluation order is the factored one's function; "fused" with the Pallas kernel
+  emulated (interpret) checks its wiring into the model: padded links, both blocks, vmap."""
+  if kernel:
+    monkeypatch.setattr(edge_softmax, "implementation", lambda: kernel)
   scene, frame = scene_nodes
   links = graph.link_inputs(hand.features)
-  x = jax.random.normal(jax.random.key(5), (25, 9), jnp.float32)
-  outs = [forward_fn(f32(tiny.config, edge_attention=m), links, frame.scale)(tiny.denoiser, x, 100, scene, links)
-          for m in ("factored", "dense")]
+  x = jax.random.normal(jax.random.key(5), (2, 25, 9), jnp.float32)
+  outs = [jax.vmap(lambda xi: forward_fn(f32(tiny.config, edge_attention=m), links, frame.scale)(
+              tiny.denoiser, xi, 100, scene, links))(x) for m in ("factored", mode)]
   np.testing.assert_allclose(outs[0], outs[1], atol=1e-5)
+  assert float(jnp.abs(outs[0]).max()) > 1e-2  # the jiggled blocks are not the identity
+
+
+def test_fused_edge_attention_gradient_is_the_factored_one(tiny, scene_nodes, hand, monkeypatch):
+  """Training through "fused" (the kernel's custom VJP) gives the factored order's gradient."""
+  monkeypatch.setattr(edge_softmax, "implementation", lambda: "interpret")
+  scene, frame = scene_nodes
+  links = graph.link_inputs(hand.features)
+  x = jax.random.normal(jax.random.key(6), (25, 9), jnp.float32)
+  def grad(mode):
+    cfg = f32(tiny.config, edge_attention=mode).denoiser
+    loss = lambda p: jnp.sum(denoiser.apply(p, cfg, x, 100, links, scene, frame.scale) ** 2)
+    return jax.jit(jax.grad(loss))(tiny.denoiser)
+  for a, b in zip(jax.tree.leaves(grad("factored")), jax.tree.leaves(grad("fused"))):
+    np.testing.assert_allclose(a, b, atol=1e-5 * max(1.0, float(jnp.abs(a).max())))
 
 
 def test_footprint_ablation_ignores_footprint(tiny, scene_nodes, hand):

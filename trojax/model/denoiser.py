@@ -13,8 +13,10 @@ across vmapped grasps.
 
 `edge_attention="factored"` evaluates the same function with the edge projections moved onto the
 queries ((W_ek^T q) . e and (sum_k a_lk e_lk) W_ev): per edge it costs H*E multiply-adds instead of
-2*E*D. "dense" forms the per-edge (G,K,H,d) offsets explicitly. Both share parameters; a test
-checks they agree.
+2*E*D. "dense" forms the per-edge (G,K,H,d) offsets explicitly. "fused" is the factored order
+with the logits, softmax and edge mean in one Pallas kernel on a GPU (kernels/edge_softmax.py:
+one HBM pass over a block's edges instead of two; the jnp reference elsewhere). All share
+parameters; tests check they agree.
 
 Padded links are masked as attention keys and their outputs are zeroed, so they change no real
 output. `footprint=False` drops F_pos and F_kin from the link input (the BPS-only ablation, D.2).
@@ -29,11 +31,13 @@ import math
 import jax
 import jax.numpy as jnp
 
+from kernels.edge_softmax import edge_softmax
 from trojax.errors import TrojaxError
 from trojax.model import graph, nn
 from trojax.model.representation import REP_DIM
 
 NUM_POS, NUM_KIN = 7, 8
+EDGE_ATTENTION = ("factored", "dense", "fused")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,15 +52,15 @@ class DenoiserConfig:
   token_dim: int = 64  # VQ-VAE token width
   footprint: bool = True  # False: BPS-only link nodes (ablation of supplementary D.2)
   dtype: str = "bfloat16"  # matmul inputs/outputs; norms, softmax and outputs stay float32
-  edge_attention: str = "factored"  # "factored" or "dense": same function, different cost
+  edge_attention: str = "factored"  # "factored", "dense" or "fused": same function, different cost
   scan_layers: bool = True  # False unrolls the layer loop (slower compiles; XLA's cost analysis
                             # counts a scan body once, an unrolled one per layer)
 
   def __post_init__(self):
     if self.dim % self.heads:
       raise TrojaxError(f"dim {self.dim} is not a multiple of heads {self.heads}")
-    if self.edge_attention not in ("factored", "dense"):
-      raise TrojaxError(f"edge_attention must be 'factored' or 'dense', got {self.edge_attention!r}")
+    if self.edge_attention not in EDGE_ATTENTION:
+      raise TrojaxError(f"edge_attention must be one of {EDGE_ATTENTION}, got {self.edge_attention!r}")
 
   @property
   def hidden(self) -> int:
@@ -121,6 +125,8 @@ def edge_attention(cfg: DenoiserConfig, q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_E
   E, d = e_GxKxE.shape[-1], q_GxHxd.shape[-1]
   wk_ExHxd, wv_ExHxd = (w.astype(dt).reshape(E, H, d) for w in (wk_ExD, wv_ExD))
   f32 = jnp.float32
+  if cfg.edge_attention == "fused":
+    return _fused_attention(q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_ExHxd, wv_ExHxd, mask_K)
   if cfg.edge_attention == "dense":
     ek_GxKxHxd = jnp.einsum("lke,ehd->lkhd", e_GxKxE, wk_ExHxd)
     logits_GxKxH = jnp.einsum("lhd,lkhd->lkh", q_GxHxd, k_KxHxd[None] + ek_GxKxHxd,
@@ -137,6 +143,18 @@ def edge_attention(cfg: DenoiserConfig, q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_E
   ebar_GxHxE = jnp.einsum("lkh,lke->lhe", a_GxKxH, e_GxKxE)
   return (jnp.einsum("lkh,khd->lhd", a_GxKxH, v_KxHxd) +
           jnp.einsum("lhe,ehd->lhd", ebar_GxHxE, wv_ExHxd))
+
+
+def _fused_attention(q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_ExHxd, wv_ExHxd, mask_K):
+  """The factored order with kernels.edge_softmax per query link (weights and edge mean)."""
+  dt, d = e_GxKxE.dtype, q_GxHxd.shape[-1]
+  qe_GxHxE = jnp.einsum("lhd,ehd->lhe", q_GxHxd, wk_ExHxd)
+  node_GxKxH = jnp.einsum("lhd,khd->lkh", q_GxHxd, k_KxHxd, preferred_element_type=jnp.float32)
+  bias_GxKxH = jnp.where(mask_K[None, :, None], node_GxKxH / math.sqrt(d), -1e30)
+  softmax = lambda qe, b, e: edge_softmax(qe, b, e, 1.0 / math.sqrt(d))
+  a_GxKxH, ebar_GxHxE = jax.vmap(softmax)(qe_GxHxE, bias_GxKxH, e_GxKxE)
+  return (jnp.einsum("lkh,khd->lhd", a_GxKxH.astype(dt), v_KxHxd) +
+          jnp.einsum("lhe,ehd->lhd", ebar_GxHxE.astype(dt), wv_ExHxd))
 
 
 def _modulate(h_GxD, shift_D, scale_D):

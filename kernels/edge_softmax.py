@@ -1,0 +1,121 @@
+"""Fused edge-feature attention weights for one query: a Pallas (Triton) kernel and its reference.
+
+The factored edge attention of trojax.model.denoiser spends most of 10M's kernel time in two
+contractions over a block's edge features, each a pass over HBM (the GPU profile of 2026-12-22):
+the logits (q_h . e_k summed over E) and the attention-weighted edge mean (sum_k a_kh e_k). This
+kernel does both, and the softmax between them, in one program per query link, so each edge
+vector is read from HBM once per block instead of twice. Both contractions run on tensor cores
+(`pl.dot`) with the heads padded to 16 rows (Triton's smallest dot); the kernel is memory-bound,
+so the padding costs no time. Keys, heads and edge channels are padded to powers of two by masked
+loads (Triton's tensors must be), so callers pass the model's own shapes.
+
+One query (single sample); vmap over links and grasps at the edge, which becomes the kernel's
+grid. `edge_softmax` runs the kernel on a GPU and the reference elsewhere (`implementation`); its
+gradient is the reference's (training does not need the kernel).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+MIN_DOT = 16  # Triton's tl.dot needs every dimension >= 16
+CHUNK = 256  # edge channels a program holds at once; wider edges are swept in chunks
+
+
+def reference(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0):
+  """softmax_k(bias + scale * qe . e) and the weights' mean edge: (a (K,H), ebar (H,E)) float32.
+
+  `qe_HxE` is the query moved onto the edge channels (W_ek^T q, cast to the edges' dtype),
+  `bias` the node part of the logits (float32, -1e30 on masked keys); the products accumulate
+  in float32.
+  """
+  f32 = jnp.promote_types(e_KxE.dtype, jnp.float32)  # float64 only in float64 tests
+  qe_HxE = qe_HxE.astype(e_KxE.dtype)
+  logits_KxH = bias_KxH.astype(f32) + float(scale) * jnp.einsum("he,ke->kh", qe_HxE, e_KxE, preferred_element_type=f32)
+  a_KxH = jax.nn.softmax(logits_KxH, axis=0)
+  ebar_HxE = jnp.einsum("kh,ke->he", a_KxH.astype(e_KxE.dtype), e_KxE, preferred_element_type=f32)
+  return a_KxH, ebar_HxE
+
+
+def _pow2(n: int, floor: int = 1) -> int:
+  return max(floor, 1 << (n - 1).bit_length())
+
+
+def _kernel(qe_ref, bias_ref, e_ref, a_ref, ebar_ref, *, K: int, H: int, E: int, scale: float):
+  from jax.experimental import pallas as pl
+  from jax.experimental.pallas import triton as plgpu
+
+  Kp, Hp, C = _pow2(K, MIN_DOT), _pow2(H, MIN_DOT), min(CHUNK, _pow2(E, MIN_DOT))
+  k_K, h_H = jnp.arange(Kp), jnp.arange(Hp)
+  kmask_K, hmask_H = k_K < K, h_H < H
+  chunks, cached = range(-(-E // C)), {}
+
+  def edges(c):  # (Kp, C) bf16, zero where padded; kept when the whole row is one chunk
+    if c not in cached:
+      ch_C = c * C + jnp.arange(C)
+      m = kmask_K[:, None] & (ch_C < E)[None, :]
+      cached[c] = (ch_C, plgpu.load(e_ref.at[k_K[:, None], ch_C[None, :]], mask=m, other=0.0))
+    return cached[c] if len(chunks) == 1 else cached.pop(c)
+
+  logits_KxH = jnp.zeros((Kp, Hp), jnp.float32)
+  for c in chunks:
+    ch_C, e_KxC = edges(c)
+    m = hmask_H[:, None] & (ch_C < E)[None, :]
+    qe_HxC = plgpu.load(qe_ref.at[h_H[:, None], ch_C[None, :]], mask=m, other=0.0)
+    logits_KxH += pl.dot(e_KxC, qe_HxC, trans_b=True)
+  both = kmask_K[:, None] & hmask_H[None, :]
+  bias = plgpu.load(bias_ref.at[k_K[:, None], h_H[None, :]], mask=both, other=0.0)
+  # Padded keys get -inf-like logits (exp -> 0); padded heads are finite rows never stored.
+  logits_KxH = jnp.where(kmask_K[:, None], scale * logits_KxH + bias, -1e30)
+  p_KxH = jnp.exp(logits_KxH - jnp.max(logits_KxH, axis=0)[None, :])
+  a_KxH = p_KxH / jnp.sum(p_KxH, axis=0)[None, :]
+  plgpu.store(a_ref.at[k_K[:, None], h_H[None, :]], a_KxH.astype(a_ref.dtype), mask=both)
+  for c in chunks:
+    ch_C, e_KxC = edges(c)
+    ebar_HxC = pl.dot(a_KxH.astype(e_KxC.dtype), e_KxC, trans_a=True)
+    plgpu.store(ebar_ref.at[h_H[:, None], ch_C[None, :]], ebar_HxC.astype(ebar_ref.dtype),
+                mask=hmask_H[:, None] & (ch_C < E)[None, :])
+
+
+@functools.partial(jax.jit, static_argnames=("scale", "interpret"))
+def pallas(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0, *, interpret: bool = False):
+  """The kernel on one query; `interpret=True` runs it on any backend (tests)."""
+  from jax.experimental import pallas as pl
+  from jax.experimental.pallas import triton as plgpu
+
+  (K, H), E = bias_KxH.shape, e_KxE.shape[-1]
+  f32 = jnp.promote_types(e_KxE.dtype, jnp.float32)  # float64 only in float64 tests
+  return pl.pallas_call(
+      functools.partial(_kernel, K=K, H=H, E=E, scale=float(scale)),
+      out_shape=(jax.ShapeDtypeStruct((K, H), f32), jax.ShapeDtypeStruct((H, E), f32)),
+      compiler_params=None if interpret else plgpu.CompilerParams(num_warps=4, num_stages=1),
+      interpret=interpret, name="edge_softmax",
+  )(qe_HxE.astype(e_KxE.dtype), bias_KxH.astype(f32), e_KxE)
+
+
+def implementation() -> str:
+  """"pallas" on a GPU, else "reference"; tests patch in "interpret" (the kernel, emulated)."""
+  return "pallas" if jax.default_backend() == "gpu" else "reference"
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def edge_softmax(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0):
+  """(a (K,H), ebar (H,E)) float32: the kernel on a GPU, `reference` elsewhere (same function)."""
+  impl = implementation()
+  if impl == "reference":
+    return reference(qe_HxE, bias_KxH, e_KxE, scale)
+  return pallas(qe_HxE, bias_KxH, e_KxE, scale, interpret=impl == "interpret")
+
+
+def _fwd(qe, bias, e, scale):
+  return edge_softmax(qe, bias, e, scale), (qe, bias, e)
+
+
+def _bwd(scale, res, g):
+  return jax.vjp(lambda *x: reference(*x, scale), *res)[1](g)
+
+
+edge_softmax.defvjp(_fwd, _bwd)
