@@ -1,0 +1,92 @@
+"""Pallas kernels against their jnp references at the model's shapes (kernels/, issue 6).
+
+  python experiments/bench_kernels.py [--grasps 256] [--presets 10M 0.2B] [--repeats 20]
+
+kernels.edge_softmax.pallas against kernels.edge_softmax.reference, both jitted and vmapped over
+grasps x links as the denoiser calls them, for each preset's scene block (K = P + E = 50 keys) and
+robot block (K = 25): the median time of one block's call, the edge bytes it must read (B x L x K x
+edge dim, bf16) over that time against HBM's nominal bandwidth, and the largest difference between
+the two (weights, and edge means relative to their largest). A GPU benchmark: on the CPU the
+kernel runs emulated (interpret), which says nothing about speed, so it is skipped there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+import benchlib  # noqa: E402
+
+from kernels import edge_softmax as ks  # noqa: E402
+from trojax import model  # noqa: E402
+
+HBM = {"H100": 3.35e12, "H200": 4.8e12}  # nominal bytes/s (SXM parts)
+LINKS = 25
+
+
+def hbm_bandwidth() -> float | None:
+  kind = jax.devices()[0].device_kind
+  return next((v for k, v in HBM.items() if k in kind), None)
+
+
+def inputs(B: int, K: int, H: int, E: int, seed: int = 0):
+  k1, k2, k3 = jax.random.split(jax.random.key(seed), 3)
+  qe = jax.random.normal(k1, (B, LINKS, H, E), jnp.float32).astype(jnp.bfloat16)
+  bias = jax.random.normal(k2, (B, LINKS, K, H), jnp.float32)
+  e = jax.random.normal(k3, (B, LINKS, K, E), jnp.float32).astype(jnp.bfloat16)
+  return qe, bias, e
+
+
+def batched(fn, scale: float):
+  return jax.jit(jax.vmap(jax.vmap(lambda qe, b, e: fn(qe, b, e, scale))))
+
+
+def bench_block(B: int, K: int, H: int, E: int, repeats: int) -> list:
+  qe, bias, e = inputs(B, K, H, E)
+  scale = 1.0 / np.sqrt(E // H)
+  ker, ref = batched(ks.pallas, scale), batched(ks.reference, scale)
+  a_k, m_k = jax.block_until_ready(ker(qe, bias, e))
+  a_r, m_r = jax.block_until_ready(ref(qe, bias, e))
+  da = float(jnp.abs(a_k - a_r).max())
+  dm = float(jnp.abs(m_k - m_r).max() / jnp.abs(m_r).max())
+  t_k = benchlib.median_seconds(lambda: jax.block_until_ready(ker(qe, bias, e)), repeats=repeats)
+  t_r = benchlib.median_seconds(lambda: jax.block_until_ready(ref(qe, bias, e)), repeats=repeats)
+  edge_bytes = B * LINKS * K * E * 2
+  bw = hbm_bandwidth()
+  frac = lambda t: "n/a" if bw is None else 100 * edge_bytes / t / bw
+  return [B, K, H, E, edge_bytes / 1e6, t_r * 1e6, t_k * 1e6, t_r / t_k, frac(t_r), frac(t_k), da, dm]
+
+
+def main(argv=None) -> None:
+  p = argparse.ArgumentParser(description=__doc__)
+  p.add_argument("--grasps", type=int, nargs="+", default=[256])
+  p.add_argument("--presets", nargs="+", default=["10M", "0.2B"])
+  p.add_argument("--repeats", type=int, default=20)
+  args = p.parse_args(argv)
+  if jax.default_backend() != "gpu":
+    sys.exit("bench_kernels: a GPU benchmark (the kernels are Triton); no GPU here")
+  rows = []
+  for name in args.presets:
+    cfg = model.preset(name).denoiser
+    keys = model.preset(name).patches.num_object + model.preset(name).patches.num_env
+    for B in args.grasps:
+      for K in (keys, LINKS):
+        rows.append([name] + bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats))
+        print(rows[-1], flush=True)
+  text = benchlib.table(["preset", "grasps", "keys", "heads", "edge dim", "edge MB", "reference µs",
+                         "kernel µs", "speed-up", "reference % of HBM", "kernel % of HBM",
+                         "max |Δa|", "max |Δē| / max |ē|"], rows)
+  benchlib.record(f"Edge-softmax kernel against its reference ({benchlib.device_name()})", text +
+                  "\n\nOne block's call, vmapped over grasps x 25 links; bf16 edges and queries, "
+                  "float32 bias; medians after a warm-up call. % of HBM: the edge bytes alone over "
+                  "the time, against the nominal bandwidth (H100 SXM 3.35 TB/s, H200 4.8 TB/s).")
+
+
+if __name__ == "__main__":
+  main()
