@@ -44,8 +44,14 @@ def _pow2(n: int, floor: int = 1) -> int:
   return max(floor, 1 << (n - 1).bit_length())
 
 
+def _dot(x, y, cx: int, cy: int):
+  """x . y contracted over x's axis cx and y's axis cy, accumulated in float32 (pl.dot is gone
+  from jax 0.12; dot_general lowers to Triton's dot with the transposes it needs)."""
+  acc = jnp.promote_types(x.dtype, jnp.float32)
+  return jax.lax.dot_general(x, y, (((cx,), (cy,)), ((), ())), preferred_element_type=acc)
+
+
 def _kernel(qe_ref, bias_ref, e_ref, a_ref, ebar_ref, *, K: int, H: int, E: int, scale: float):
-  from jax.experimental import pallas as pl
   from jax.experimental.pallas import triton as plgpu
 
   Kp, Hp, C = _pow2(K, MIN_DOT), _pow2(H, MIN_DOT), min(CHUNK, _pow2(E, MIN_DOT))
@@ -65,7 +71,7 @@ def _kernel(qe_ref, bias_ref, e_ref, a_ref, ebar_ref, *, K: int, H: int, E: int,
     ch_C, e_KxC = edges(c)
     m = hmask_H[:, None] & (ch_C < E)[None, :]
     qe_HxC = plgpu.load(qe_ref.at[h_H[:, None], ch_C[None, :]], mask=m, other=0.0)
-    logits_KxH += pl.dot(e_KxC, qe_HxC, trans_b=True)
+    logits_KxH += _dot(e_KxC, qe_HxC, 1, 1)
   both = kmask_K[:, None] & hmask_H[None, :]
   bias = plgpu.load(bias_ref.at[k_K[:, None], h_H[None, :]], mask=both, other=0.0)
   # Padded keys get -inf-like logits (exp -> 0); padded heads are finite rows never stored.
@@ -75,7 +81,7 @@ def _kernel(qe_ref, bias_ref, e_ref, a_ref, ebar_ref, *, K: int, H: int, E: int,
   plgpu.store(a_ref.at[k_K[:, None], h_H[None, :]], a_KxH.astype(a_ref.dtype), mask=both)
   for c in chunks:
     ch_C, e_KxC = edges(c)
-    ebar_HxC = pl.dot(a_KxH.astype(e_KxC.dtype), e_KxC, trans_a=True)
+    ebar_HxC = _dot(a_KxH.astype(e_KxC.dtype), e_KxC, 0, 0)
     plgpu.store(ebar_ref.at[h_H[:, None], ch_C[None, :]], ebar_HxC.astype(ebar_ref.dtype),
                 mask=hmask_H[:, None] & (ch_C < E)[None, :])
 
