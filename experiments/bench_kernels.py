@@ -1,6 +1,7 @@
 """Pallas kernels against their jnp references at the model's shapes (kernels/, issue 6).
 
   python experiments/bench_kernels.py [--grasps 256] [--presets 10M 0.2B] [--repeats 20]
+                                      [--num-warps 4] [--blocks scene rr]
 
 kernels.edge_softmax.pallas against kernels.edge_softmax.reference, both jitted and vmapped over
 grasps x links as the denoiser calls them, for each preset's scene block (K = P + E = 50 keys) and
@@ -47,10 +48,11 @@ def batched(fn, scale: float):
   return jax.jit(jax.vmap(jax.vmap(lambda qe, b, e: fn(qe, b, e, scale))))
 
 
-def bench_block(B: int, K: int, H: int, E: int, repeats: int) -> list:
+def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int) -> list:
   qe, bias, e = inputs(B, K, H, E)
   scale = 1.0 / np.sqrt(E // H)
-  ker, ref = batched(ks.pallas, scale), batched(ks.reference, scale)
+  kernel = lambda *x: ks.pallas(*x, num_warps=warps)
+  ker, ref = batched(kernel, scale), batched(ks.reference, scale)
   a_k, m_k = jax.block_until_ready(ker(qe, bias, e))
   a_r, m_r = jax.block_until_ready(ref(qe, bias, e))
   da = float(jnp.abs(a_k - a_r).max())
@@ -60,7 +62,7 @@ def bench_block(B: int, K: int, H: int, E: int, repeats: int) -> list:
   edge_bytes = B * LINKS * K * E * 2
   bw = hbm_bandwidth()
   frac = lambda t: "n/a" if bw is None else 100 * edge_bytes / t / bw
-  return [B, K, H, E, edge_bytes / 1e6, t_r * 1e6, t_k * 1e6, t_r / t_k, frac(t_r), frac(t_k), da, dm]
+  return [B, K, H, E, warps, edge_bytes / 1e6, t_r * 1e6, t_k * 1e6, t_r / t_k, frac(t_r), frac(t_k), da, dm]
 
 
 def main(argv=None) -> None:
@@ -68,6 +70,8 @@ def main(argv=None) -> None:
   p.add_argument("--grasps", type=int, nargs="+", default=[256])
   p.add_argument("--presets", nargs="+", default=["10M", "0.2B"])
   p.add_argument("--repeats", type=int, default=20)
+  p.add_argument("--num-warps", type=int, nargs="+", default=[ks.NUM_WARPS])
+  p.add_argument("--blocks", nargs="+", default=["scene", "rr"], choices=["scene", "rr"])
   args = p.parse_args(argv)
   if jax.default_backend() != "gpu":
     sys.exit("bench_kernels: a GPU benchmark (the kernels are Triton); no GPU here")
@@ -76,10 +80,11 @@ def main(argv=None) -> None:
     cfg = model.preset(name).denoiser
     keys = model.preset(name).patches.num_object + model.preset(name).patches.num_env
     for B in args.grasps:
-      for K in (keys, LINKS):
-        rows.append([name] + bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats))
-        print(rows[-1], flush=True)
-  text = benchlib.table(["preset", "grasps", "keys", "heads", "edge dim", "edge MB", "reference µs",
+      for K in [{"scene": keys, "rr": LINKS}[b] for b in args.blocks]:
+        for warps in args.num_warps:
+          rows.append([name] + bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats, warps))
+          print(rows[-1], flush=True)
+  text = benchlib.table(["preset", "grasps", "keys", "heads", "edge dim", "warps", "edge MB", "reference µs",
                          "kernel µs", "speed-up", "reference % of HBM", "kernel % of HBM",
                          "max |Δa|", "max |Δē| / max |ē|"], rows)
   benchlib.record(f"Edge-softmax kernel against its reference ({benchlib.device_name()})", text +

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 
 MIN_DOT = 16  # Triton's tl.dot needs every dimension >= 16
 CHUNK = 256  # edge channels a program holds at once; wider edges are swept in chunks
+NUM_WARPS = 4  # Triton warps per program (one query's K x E edges)
 
 
 def reference(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0):
@@ -86,8 +87,9 @@ def _kernel(qe_ref, bias_ref, e_ref, a_ref, ebar_ref, *, K: int, H: int, E: int,
                 mask=hmask_H[:, None] & (ch_C < E)[None, :])
 
 
-@functools.partial(jax.jit, static_argnames=("scale", "interpret"))
-def pallas(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0, *, interpret: bool = False):
+@functools.partial(jax.jit, static_argnames=("scale", "interpret", "num_warps"))
+def pallas(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0, *, interpret: bool = False,
+           num_warps: int = NUM_WARPS):
   """The kernel on one query; `interpret=True` runs it on any backend (tests)."""
   from jax.experimental import pallas as pl
   from jax.experimental.pallas import triton as plgpu
@@ -97,7 +99,7 @@ def pallas(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0, *, interpret: bool = Fal
   return pl.pallas_call(
       functools.partial(_kernel, K=K, H=H, E=E, scale=float(scale)),
       out_shape=(jax.ShapeDtypeStruct((K, H), f32), jax.ShapeDtypeStruct((H, E), f32)),
-      compiler_params=None if interpret else plgpu.CompilerParams(num_warps=4, num_stages=1),
+      compiler_params=None if interpret else plgpu.CompilerParams(num_warps=num_warps, num_stages=1),
       interpret=interpret, name="edge_softmax",
   )(qe_HxE.astype(e_KxE.dtype), bias_KxH.astype(f32), e_KxE)
 
