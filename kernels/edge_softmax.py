@@ -5,13 +5,15 @@ contractions over a block's edge features, each a pass over HBM (the GPU profile
 the logits (q_h . e_k summed over E) and the attention-weighted edge mean (sum_k a_kh e_k). This
 kernel does both, and the softmax between them, in one program per query link, so each edge
 vector is read from HBM once per block instead of twice. Both contractions run on tensor cores
-(`pl.dot`) with the heads padded to 16 rows (Triton's smallest dot); the kernel is memory-bound,
-so the padding costs no time. Keys, heads and edge channels are padded to powers of two by masked
-loads (Triton's tensors must be), so callers pass the model's own shapes.
+(Triton dots) with the heads padded to 16 rows (the smallest a dot takes); the kernel is
+memory-bound, so the padding costs no time. Keys, heads and edge channels are padded to powers of
+two by masked loads (Triton's tensors must be), so callers pass the model's own shapes.
 
 One query (single sample); vmap over links and grasps at the edge, which becomes the kernel's
 grid. `edge_softmax` runs the kernel on a GPU and the reference elsewhere (`implementation`); its
-gradient is the reference's (training does not need the kernel).
+gradient is the reference's (training does not need the kernel). Measured on the H100
+(docs/BENCHMARKS.md, 2026-12-22): 1.3x its reference on 10M's scene block, but at 27% of HBM
+bandwidth, since one program per query is latency-bound.
 """
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ def reference(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0):
   """
   f32 = jnp.promote_types(e_KxE.dtype, jnp.float32)  # float64 only in float64 tests
   qe_HxE = qe_HxE.astype(e_KxE.dtype)
-  logits_KxH = bias_KxH.astype(f32) + float(scale) * jnp.einsum("he,ke->kh", qe_HxE, e_KxE, preferred_element_type=f32)
+  qe_dot_e_KxH = jnp.einsum("he,ke->kh", qe_HxE, e_KxE, preferred_element_type=f32)
+  logits_KxH = bias_KxH.astype(f32) + float(scale) * qe_dot_e_KxH
   a_KxH = jax.nn.softmax(logits_KxH, axis=0)
   ebar_HxE = jnp.einsum("kh,ke->he", a_KxH.astype(e_KxE.dtype), e_KxE, preferred_element_type=f32)
   return a_KxH, ebar_HxE
