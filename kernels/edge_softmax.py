@@ -3,8 +3,9 @@
 The factored edge attention of trojax.model.denoiser spends the largest share of 10M's time (its
 four largest kernels, 28% of the kernel time in the GPU profile of 2026-12-22) in two contractions
 over a block's edge features, each a pass over HBM: the logits (q_h . e_k summed over E) and the
-attention-weighted edge mean (sum_k a_kh e_k). This kernel does both, and the softmax between them, in one program per query link, so each edge
-vector is read from HBM once per block instead of twice. Both contractions run on tensor cores
+attention-weighted edge mean (sum_k a_kh e_k). This kernel does both, and the softmax between
+them, in one program per query link, so each edge vector is read from HBM once per block instead
+of twice. Both contractions run on tensor cores
 (Triton dots) with the heads padded to 16 rows (the smallest a dot takes); the kernel is
 memory-bound, so the padding costs no time. Keys, heads and edge channels are padded to powers of
 two by masked loads (Triton's tensors must be), so callers pass the model's own shapes.
