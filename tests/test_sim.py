@@ -18,7 +18,8 @@ from trojax.sim import (REASONS, build_sim, check_grasps, closing_signs, diversi
                         mjcf, protocol_targets, reference_check, reference_check_grasps,
                         reference_check_scenes)
 from trojax.sim.build import fit_primitive
-from trojax.sim.check import (DISPLACED, NOT_LIFTED, PENETRATION_ENV, SUCCESS, MAX_PEN_ENV)
+from trojax.sim.check import (DISPLACED, MAX_DISPLACEMENT, NOT_LIFTED, PENETRATION_ENV, SUCCESS, MAX_PEN_ENV,
+                              reference_travel_by_pull)
 from trojax.sim.grasps import close_until_contact, procedural_box_grasp, with_controls
 
 from compiles import compile_events, compile_seconds
@@ -117,6 +118,20 @@ def test_c_mujoco_reference_agrees(setup, force, clutter):
     np.testing.assert_array_equal(batch.reason, np.asarray(report.reason)[:2])
     np.testing.assert_array_equal(batch.success, np.asarray(report.success)[:2])
     np.testing.assert_allclose(batch.penetration_object, np.asarray(report.penetration_object)[:2], atol=1e-3)
+
+
+def test_travel_by_pull_is_the_running_largest_travel(setup):
+  """The force check's travel after each pull (what an early exit would read) rises, ends at the
+  report's displacement, and passes MAX_DISPLACEMENT exactly for the grasps that fail."""
+  hand, scene = setup["hand"], setup["single"]
+  travel = reference_travel_by_pull(hand, scene, setup["T"], setup["q"])
+  rep = reference_check_grasps(hand, scene, setup["T"], setup["q"], protocol="force")
+  assert travel.shape == (B, 6)
+  assert (np.diff(travel, axis=1) >= 0).all()
+  np.testing.assert_array_equal(travel[:, -1], rep.displacement)
+  np.testing.assert_array_equal((travel > MAX_DISPLACEMENT).any(1), ~rep.success)
+  # The open hand lets go in the first pull: an early exit would skip five of its six.
+  assert travel[1, 0] > MAX_DISPLACEMENT and not rep.success[1]
 
 
 def test_c_mujoco_reference_over_processes_is_the_same(setup):

@@ -166,6 +166,22 @@ def reference_check_scenes(hand, jobs, *, protocol: str = "force", signs=None,
   q (G,J))] -> one GraspReport per job. One progress bar, and with workers > 1 one pool of
   processes for every job, so that checking many small batches (stage 1's grasps, object by
   object) pays the processes' start once; the results are the same as with one."""
+  return [_report(r) for r in _reference_rows(hand, jobs, protocol, signs, options, description,
+                                              progress, workers)]
+
+
+def reference_travel_by_pull(hand, scene: Scene, T_world_root, q, *, signs=None,
+                             options: SimOptions | None = None, description=None,
+                             progress: bool = False, workers: int = 1) -> np.ndarray:
+  """(G,6) m: the force check's largest object travel so far after each of its six pulls, in C
+  MuJoCo (the last column is GraspReport.displacement). A grasp has failed for good once a value
+  passes MAX_DISPLACEMENT, which is what an early exit could use (experiments/early_exit.py)."""
+  rows, = _reference_rows(hand, [(scene, T_world_root, q)], "force", signs, options, description,
+                          progress, workers)
+  return np.array([r["travel_by_pull"] for r in rows], np.float64).reshape(len(rows), len(_DIRECTIONS))
+
+
+def _reference_rows(hand, jobs, protocol, signs, options, description, progress, workers) -> list[list[dict]]:
   from tqdm import tqdm
 
   _check_workers(workers)
@@ -178,7 +194,7 @@ def reference_check_scenes(hand, jobs, *, protocol: str = "force", signs=None,
              disable=not progress)
   rows = per_grasp_rows(_reference_run, batches, workers, bar)
   bar.close()
-  return [_report(r) for r in rows]
+  return rows
 
 
 def _report(rows: list[dict]) -> GraspReport:
@@ -609,16 +625,19 @@ def _reference_run(sim: Sim, num_joints: int, T, v_grasp, v_start, target) -> di
   contacts = depths()[2]
   ref = d.xipos[obj].copy()
   if sim.protocol == "force":
-    travel = 0.0
+    travel, by_pull = 0.0, []
     for k in range(6):
       d.xfrc_applied[obj, :3] = _DIRECTIONS[k] * FORCE_PER_KG * sim.object_mass
       for _ in range(n_phase):
         step()
         travel = max(travel, float(np.linalg.norm(d.xipos[obj] - ref)))
+      by_pull.append(travel)
     ok = np.isfinite(travel) and travel <= MAX_DISPLACEMENT
     reason = SUCCESS if ok else (DISPLACED if np.isfinite(travel) else UNSTABLE)
+    # travel_by_pull (the largest travel so far, after each pull) is not in the GraspReport: it
+    # says after which pull a grasp had already failed (experiments/early_exit.py).
     return dict(success=ok, displacement=travel, penetration_object=pen_obj,
-                penetration_env=pen_env, contacts=contacts, reason=reason)
+                penetration_env=pen_env, contacts=contacts, reason=reason, travel_by_pull=by_pull)
   rel = d.xmat[root].reshape(3, 3).T @ (d.xipos[obj] - d.xpos[root])
   z0 = float(d.xipos[obj, 2])
   n_lift = int(round(LIFT_S / dt))
