@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+
+import trojax.sim.mjx_import  # noqa: F401  (before brax, which imports mjx: quietly, once)
 from brax.envs.base import Env, State
 
 

@@ -368,7 +368,7 @@ def make_runner(sim: Sim, signs) -> "_Runner":
   if sim.options.impl == "warp":
     from trojax.sim.check_warp import warp_runner
     return warp_runner(sim, signs)
-  from mujoco import mjx
+  from trojax.sim.mjx_import import mjx
 
   with float32():
     mx = mjx.put_model(sim.model)
@@ -445,7 +445,7 @@ def _qpos(sim: Sim, qpos0, q):
 def capped_step(sim: Sim):
   """step(m, d, ctrl (nu,), force (3,)) -> d: one mjx.step with the force on the object's centre
   of mass, then the object's angular speed capped (Isaac Gym's max angular velocity)."""
-  from mujoco import mjx
+  from trojax.sim.mjx_import import mjx
 
   obj, w_max = sim.object_body, sim.options.object_max_angular_velocity
   ang = np.arange(sim.object_dof + 3, sim.object_dof + 6)
@@ -470,7 +470,7 @@ def force_report(qpos, travel, pen_obj, pen_env, contacts) -> GraspReport:
 
 
 def _one_grasp(sim: Sim, signs: np.ndarray):
-  from mujoco import mjx
+  from trojax.sim.mjx_import import mjx
 
   dt = sim.options.timestep
   n_close, n_phase = int(round(CLOSE_S / dt)), int(round(FORCE_S / dt))

@@ -53,7 +53,7 @@ CONTACTS_PER_PAIR = 4  # contact points MuJoCo Warp may report for one convex pa
 
 def warp_runner(sim: Sim, signs) -> "WarpRunner":
   """(pos (B,3), quat (B,4), q (B,J)) -> GraspReport (B,), as check.make_runner's, on MuJoCo Warp."""
-  from mujoco import mjx
+  from trojax.sim.mjx_import import mjx
 
   if sim.protocol != "force":
     raise TrojaxError(f"SimOptions.impl='warp': only protocol='force' runs on MuJoCo Warp "
@@ -92,7 +92,7 @@ class WarpRunner:
     """Warp Data sized for `batch` worlds: contacts for every pair of every world (or
     SimOptions.warp_contacts a world), and rows for all of them (pyramidal cones need
     2 (condim - 1) = 4 per contact), the equalities and limits."""
-    from mujoco import mjx
+    from trojax.sim.mjx_import import mjx
 
     if batch not in self.data:
       m = self.sim.model
@@ -137,7 +137,7 @@ def object_in_root(sim: Sim, pos: np.ndarray, quat: np.ndarray):
 def _one_grasp(sim: Sim, signs: np.ndarray, mj):
   """one(mw, dw, dj, obj_pos (3,), obj_quat (4,), R_root_world (3,3), q (J,)) -> GraspReport of
   one grasp, closed 1 s, then pulled along the six world axes 1 s each (warp_runner vmaps it)."""
-  from mujoco import mjx
+  from trojax.sim.mjx_import import mjx
 
   dt = sim.options.timestep
   n_close, n_phase = int(round(CLOSE_S / dt)), int(round(FORCE_S / dt))

@@ -228,6 +228,7 @@ def _fill(xml: str, gains: dict) -> str:
 
 
 def _env_base():
+  import trojax.sim.mjx_import  # noqa: F401  (mjx first, quietly: brax imports it)
   from brax.envs.base import Env
 
   return Env
@@ -237,7 +238,7 @@ class GraspEnv(_env_base()):
   """brax Env: one hand, an object subset (ids of GRASP_KINDS) and a grasp type."""
 
   def __init__(self, hand, object_ids, cfg: EnvConfig = EnvConfig(), *, description=None):
-    from mujoco import mjx
+    from trojax.sim.mjx_import import mjx
 
     from trojax.sim.check import _description, float32
     from trojax.sim.grasps import sim_link_points
@@ -357,7 +358,7 @@ class GraspEnv(_env_base()):
   def _reset(self, rng, T_object_root):
     """reset with the approach poses T_object_root (O,A,4,4) (the calibration tries several)."""
     from brax.envs.base import State
-    from mujoco import mjx
+    from trojax.sim.mjx_import import mjx
 
     t = self._tables()
     k_obj, k_app, k_push, k_next = jax.random.split(rng, 4)
@@ -580,7 +581,7 @@ def calibrated_aim(env: GraspEnv) -> tuple[np.ndarray, tuple[np.ndarray, np.ndar
 def _substeps(m, d, target, force, damp, obj_body: int, obj_v: int):
   """SUBSTEPS physics steps: the object's velocity scaled by `damp` after each (the grasping
   phase's soft fixture) and its angular speed capped as in trojax.sim.check."""
-  from mujoco import mjx
+  from trojax.sim.mjx_import import mjx
 
   lin = jnp.arange(obj_v, obj_v + 3)
   ang = jnp.arange(obj_v + 3, obj_v + 6)

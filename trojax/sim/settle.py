@@ -338,7 +338,7 @@ _DEVICE: dict = {}
 
 def _device_model(s: Settler):
   """mjx.put_model(s.model), once per settler (call inside float32())."""
-  from mujoco import mjx
+  from trojax.sim.mjx_import import mjx
 
   if id(s) not in _DEVICE or _DEVICE[id(s)][0] is not s:
     if len(_DEVICE) > _MAX_SETTLERS:
@@ -354,7 +354,7 @@ def _device_model(s: Settler):
 
 @jax.jit
 def _init(mx, qpos):
-  from mujoco import mjx
+  from trojax.sim.mjx_import import mjx
 
   d0 = mjx.make_data(mx)
   return jax.vmap(lambda q: d0.replace(qpos=q))(qpos)
@@ -363,7 +363,7 @@ def _init(mx, qpos):
 @functools.partial(jax.jit, static_argnums=0)
 def _chunk(layout, mx, d, static_pos, static_quat):
   """n steps of every batch element -> (data, max linear speed (B,K), max angular speed (B,K))."""
-  from mujoco import mjx
+  from trojax.sim.mjx_import import mjx
 
   n, static_ids, K = layout
   ids = np.asarray(static_ids, np.int32)
