@@ -14,7 +14,9 @@ Target on one H100: 10,000 grasps/s for the force protocol. `--impls` names MJX'
 to run, each on the same grasps: "jax" (default) and "warp" (MuJoCo Warp, force protocol only;
 trojax.sim.check_warp; needs warp-lang), so their success rates should agree. `--c-workers N [M ...]` adds, per hand,
 protocol and N, one timed C MuJoCo check (trojax.sim.reference_check_grasps, float64, N processes) of
-the largest batch: the CPU alternative on the same machine.
+the largest batch: the CPU alternative on the same machine. `--early-exit` runs each warp row also
+with SimOptions.early_exit (failed grasps dropped between pulls), the baseline in the same process;
+env-steps/s counts the protocol's steps a grasp either way, not the steps simulated.
 
 Offline machines: hands and the object come from the trojax cache (set TROJAX_CACHE to a copy);
 an object that is not cached falls back to a procedural hull (said in the table), a hand that is
@@ -137,6 +139,8 @@ def main(argv=None) -> None:
   p.add_argument("--warp-graph", nargs="+", default=[None], choices=[None, *WARP_GRAPH_MODES],
                  help="warp rows: CUDA graph capture modes, a row each (SimOptions.warp_graph; "
                       "default: MJX's)")
+  p.add_argument("--early-exit", action="store_true",
+                 help="warp rows: each also with SimOptions.early_exit (failed grasps dropped between pulls)")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   opt = SimOptions(max_contact_points=args.max_contact_points, max_geom_pairs=args.max_geom_pairs,
@@ -145,7 +149,8 @@ def main(argv=None) -> None:
                    impratio=10.0 if args.cone == "elliptic" else 1.0)
   mesh, object_name = target_object(args.object)
   scene = Scene.tabletop(mesh, key=jax.random.key(0))
-  warp_rows = [(c, g) for c in args.warp_contacts for g in args.warp_graph]  # a row each
+  exits = (False, True) if args.early_exit else (False,)
+  warp_rows = [(c, g, e) for c in args.warp_contacts for g in args.warp_graph for e in exits]  # a row each
   rows = []
   for name in args.hands:
     hand, desc = load(name)
@@ -156,12 +161,12 @@ def main(argv=None) -> None:
         if impl == "warp" and protocol != "force":
           continue  # MuJoCo Warp runs the force protocol only (trojax.sim.check_warp)
         for b in args.batches:
-          for cap, graph in (warp_rows if impl == "warp" else [(None, None)]):
-            o = dataclasses.replace(opt, impl=impl, warp_contacts=cap, warp_graph=graph)
+          for cap, graph, early in (warp_rows if impl == "warp" else [(None, None, False)]):
+            o = dataclasses.replace(opt, impl=impl, warp_contacts=cap, warp_graph=graph, early_exit=early)
             sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct,
                                                       args.repeats, o)
             label = ", ".join([impl] + ([f"{cap} contacts a world"] if cap else []) +
-                              ([f"graph {graph}"] if graph else []))
+                              ([f"graph {graph}"] if graph else []) + (["early exit"] if early else []))
             rows.append([name, label, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
             print(rows[-1], summary, flush=True)
       for n in args.c_workers:

@@ -78,7 +78,8 @@ def main(argv=None) -> None:
   p.add_argument("--grasps", type=int, default=128, help="grasps per standoff beside bench_sim's 32")
   p.add_argument("--workers", type=int, default=2, help="C MuJoCo processes")
   p.add_argument("--object", default="pybullet_random/000")
-  p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
+  p.add_argument("--out", type=Path, default=None,
+                 help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   opt = SimOptions(cone="elliptic", impratio=10.0)
   mesh, object_name = target_object(args.object)

@@ -43,5 +43,6 @@ def test_trojax_holds_back_the_absent_warp_notice(body):
 
 
 def test_a_broken_warp_install_is_still_reported():
-  out = run("from trojax.sim.mjx_import import mjx", error="ImportError('libcuda.so.1: cannot open shared object file')")
+  out = run("from trojax.sim.mjx_import import mjx",
+            error="ImportError('libcuda.so.1: cannot open shared object file')")
   assert "Failed to import warp: libcuda.so.1: cannot open shared object file" in out, out

@@ -16,7 +16,7 @@ import trojax
 from trojax.scene import Scene
 from trojax.sim import build_sim, check_grasps, reference_check_grasps
 from trojax.sim.build import SimOptions
-from trojax.sim.check import SUCCESS, _mat_to_quat
+from trojax.sim.check import MAX_DISPLACEMENT, SUCCESS, _mat_to_quat
 from trojax.sim.check_warp import CONTACTS_PER_PAIR, object_in_root, warp_runner
 from trojax.sim.grasps import with_controls
 
@@ -62,6 +62,25 @@ def test_warp_batch_equals_one_by_one(setup, warp):
                      batch_size=B, options=WARP)  # padded with copies of itself: other worlds
   for f in ("success", "reason", "contacts", "displacement", "penetration_object"):
     np.testing.assert_allclose(np.asarray(getattr(one, f))[0], np.asarray(getattr(warp, f))[0], atol=1e-6)
+
+
+def test_early_exit_keeps_every_outcome(setup, warp):
+  """Pulled pull by pull, failed grasps dropped in between (here the held grasp goes on alone, in
+  a smaller batch): the same reasons and contact queries, the held grasp's travel as in one
+  uninterrupted program (its state carried over exactly), the failures' travel already past
+  the limit when they were dropped."""
+  early = check_grasps(setup["hand"], setup["single"], setup["T"], setup["q"], protocol="force",
+                       batch_size=B, options=SimOptions(impl="warp", early_exit=True))
+  for f in ("success", "reason", "contacts"):
+    np.testing.assert_array_equal(np.asarray(getattr(early, f)), np.asarray(getattr(warp, f)))
+  np.testing.assert_allclose(np.asarray(early.penetration_object), np.asarray(warp.penetration_object),
+                             atol=1e-7)
+  ok, got, full = np.asarray(warp.success), np.asarray(early.displacement), np.asarray(warp.displacement)
+  assert ok.any() and not ok.all()
+  np.testing.assert_allclose(got[ok], full[ok], atol=1e-6)
+  assert np.all(got[~ok] > MAX_DISPLACEMENT) and np.all(got[~ok] <= full[~ok] + 1e-6)
+  with pytest.raises(trojax.TrojaxError, match="SimOptions.early_exit"):
+    SimOptions(early_exit=True)
 
 
 def test_object_in_root_frame(setup):

@@ -32,11 +32,24 @@ about 0.9 ms besides 0.2 us a world (H100, 2026-12-22). `SimOptions.warp_graph` 
 mode (e.g. "WARP_STAGED": fixed staging buffers, so one graph replays whatever XLA's loop does),
 for bench_sim to compare.
 
+Early exit (`SimOptions.early_exit`): the protocol succeeds only if the object's largest travel
+over all six pulls stays within MAX_DISPLACEMENT, so a grasp past it after some pull has failed
+for good. With the option on, the batch is closed and pulled once in one program, then pulled
+once more per program, with only the grasps still within it, carried into a smaller batch (sizes
+rounded up to powers of two, one program each). Successes, reasons and every other field come
+out as without it, except for the failed grasps. Their `displacement` is the travel when they
+were dropped, which is already past the limit. A grasp that would later have gone non-finite
+reads DISPLACED rather than UNSTABLE. In C MuJoCo most failing grasps have failed by the end of
+the first pull, and 41-78% of the world-steps remain (experiments/early_exit.py, 2026-12-22). The
+speed-up on a GPU is not measured yet.
+
 The warp package (warp-lang, the `warp` extra) compiles its kernels on first use, for the GPU
 or, through LLVM, for the CPU (cached in ~/.cache/warp).
 """
 
 from __future__ import annotations
+
+import typing
 
 import jax
 import jax.numpy as jnp
@@ -44,11 +57,27 @@ import numpy as np
 
 from trojax.errors import TrojaxError
 from trojax.sim.build import Sim
-from trojax.sim.check import (_DIRECTIONS, CLOSE_S, FORCE_PER_KG, FORCE_S, _mat_to_quat, _pair_depths,
-                              _qpos, _touching_geoms, capped_step, float32, force_report)
+from trojax.sim.check import (_DIRECTIONS, CLOSE_S, FORCE_PER_KG, FORCE_S, MAX_DISPLACEMENT, GraspReport,
+                              _mat_to_quat, _pair_depths, _qpos, _touching_geoms, capped_step, float32,
+                              force_report)
 from trojax.sim.closing import protocol_targets
 
 CONTACTS_PER_PAIR = 4  # contact points MuJoCo Warp may report for one convex pair (multi-contact)
+# What a step reads of the one before (the rest of Data it recomputes): a grasp's state between pulls.
+STATE = ("qpos", "qvel", "act", "qacc_warmstart", "time")
+
+
+class Pulled(typing.NamedTuple):
+  """One grasp after some pulls: its state (STATE's arrays) and what its report needs."""
+
+  state: tuple
+  ref: jax.Array  # (3,) the object's centre after closing
+  travel: jax.Array  # () largest travel so far, m
+  target: jax.Array  # (J,) drive targets
+  R_root_world: jax.Array  # (3,3)
+  pen_obj: jax.Array
+  pen_env: jax.Array
+  contacts: jax.Array
 
 
 def warp_runner(sim: Sim, signs) -> "WarpRunner":
@@ -65,9 +94,9 @@ def warp_runner(sim: Sim, signs) -> "WarpRunner":
     mj = mjx.put_model(sim.model)  # the JAX model, for the contact queries
     dj = mjx.make_data(mj)
     mw = mjx.put_model(sim.model, impl="warp", **kw)
-  one = _one_grasp(sim, np.asarray(signs), mj)
-  batched = jax.jit(jax.vmap(one, in_axes=(None, None, None, 0, 0, 0, 0)))
-  return WarpRunner(sim, batched, mw, dj)
+  whole, first, more = _one_grasp(sim, np.asarray(signs), mj)
+  batched = lambda f, axes=(None, None, None, 0, 0, 0, 0): jax.jit(jax.vmap(f, in_axes=axes))
+  return WarpRunner(sim, batched(whole), mw, dj, batched(first), batched(more, (None, None, 0, None)))
 
 
 def _import_warp():
@@ -83,8 +112,9 @@ def _import_warp():
 class WarpRunner:
   """The batched warp check of one model; one Data (and program) per batch size."""
 
-  def __init__(self, sim: Sim, batched, mw, dj):
+  def __init__(self, sim: Sim, batched, mw, dj, first=None, more=None):
     self.sim, self.batched, self.mw, self.dj = sim, batched, mw, dj
+    self.first, self.more = first, more  # SimOptions.early_exit's programs
     self.data: dict[int, object] = {}
     self.compiled: dict[int, object] = {}
 
@@ -116,7 +146,27 @@ class WarpRunner:
     run = self.compiled.get(len(pos), self.batched)
     with float32():
       args = [jnp.asarray(a, jnp.float32) for a in (obj_pos, obj_quat, R_root_world, q)]
+      if self.sim.options.early_exit:
+        return self._pull_by_pull(args)
       return run(self.mw, self._data(len(pos)), self.dj, *args)
+
+  def _pull_by_pull(self, args) -> GraspReport:
+    """Close and pull once, then pull again only the grasps still within MAX_DISPLACEMENT,
+    gathered into the smallest power-of-two batch that holds them (padded with copies)."""
+    B = len(args[0])
+    at = jax.device_get(self.first(self.mw, self._data(B), self.dj, *args))  # Pulled of (B,...) arrays
+    pulls = _DIRECTIONS * FORCE_PER_KG * self.sim.object_mass
+    for f_world in pulls[1:]:
+      alive = np.flatnonzero(at.travel <= MAX_DISPLACEMENT)  # NaN is past it too
+      if alive.size == 0:
+        break
+      n = 1 << (alive.size - 1).bit_length()
+      idx = np.concatenate([alive, np.full(n - alive.size, alive[-1])])
+      out = jax.device_get(self.more(self.mw, self._data(n), jax.tree.map(lambda x: x[idx], at),
+                                     jnp.asarray(f_world, jnp.float32)))
+      at = jax.tree.map(lambda x, y: _put(x, alive, y[:alive.size]), at, out)
+    qpos = at.state[STATE.index("qpos")]
+    return jax.vmap(force_report)(*map(jnp.asarray, (qpos, at.travel, at.pen_obj, at.pen_env, at.contacts)))
 
 
 def object_in_root(sim: Sim, pos: np.ndarray, quat: np.ndarray):
@@ -134,9 +184,18 @@ def object_in_root(sim: Sim, pos: np.ndarray, quat: np.ndarray):
   return p, _mat_to_quat(R_rw @ T_wo[:3, :3]), R_rw
 
 
+def _put(x: np.ndarray, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+  x = np.array(x)
+  x[rows] = values
+  return x
+
+
 def _one_grasp(sim: Sim, signs: np.ndarray, mj):
-  """one(mw, dw, dj, obj_pos (3,), obj_quat (4,), R_root_world (3,3), q (J,)) -> GraspReport of
-  one grasp, closed 1 s, then pulled along the six world axes 1 s each (warp_runner vmaps it)."""
+  """(whole, first, more), one grasp each (warp_runner vmaps them):
+  whole(mw, dw, dj, obj_pos (3,), obj_quat (4,), R_root_world (3,3), q (J,)) -> GraspReport:
+    closed 1 s, then pulled along the six world axes 1 s each;
+  first(the same) -> Pulled: closed and pulled along +x;
+  more(mw, dw, Pulled, f_world (3,)) -> Pulled: pulled once more, by f_world."""
   from trojax.sim.mjx_import import mjx
 
   dt = sim.options.timestep
@@ -148,7 +207,15 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
   def contacts_at(dj, qpos):
     return mjx.collision(mj, mjx.kinematics(mj, dj.replace(qpos=qpos)))
 
-  def one(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
+  def pull(mw, d, travel, ref, target, R_root_world, f_world):
+    def body(carry, _):
+      d, travel = carry
+      d = step(mw, d, target, R_root_world @ f_world)
+      return (d, jnp.maximum(travel, jnp.linalg.norm(d.xipos[obj] - ref))), None
+    return jax.lax.scan(body, (d, travel), None, length=n_phase)[0]
+
+  def closed(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
+    """(d after closing and the first pull, Pulled without its state)."""
     start, target = protocol_targets(sim.hand, q, signs)
 
     def posed(qpos, values):
@@ -161,15 +228,24 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
                         dw.replace(qpos=posed(dw.qpos, start)), None, length=n_close)
     ref = d.xipos[obj]
     contacts = _touching_geoms(sim, contacts_at(dj, d.qpos))
+    d, travel = pull(mw, d, jnp.zeros((), dw.qpos.dtype), ref, target, R_root_world,
+                     jnp.asarray(pulls[0], dw.qpos.dtype))
+    return d, Pulled((), ref, travel, target, R_root_world, pen_obj, pen_env, contacts)
 
-    def pull(carry, f_world):
-      def body(carry, _):
-        d, travel = carry
-        d = step(mw, d, target, R_root_world @ f_world)
-        return (d, jnp.maximum(travel, jnp.linalg.norm(d.xipos[obj] - ref))), None
-      return jax.lax.scan(body, carry, None, length=n_phase)[0], None
+  def whole(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
+    d, p = closed(mw, dw, dj, obj_pos, obj_quat, R_root_world, q)
+    (d, travel), _ = jax.lax.scan(
+        lambda c, f: (pull(mw, *c, p.ref, p.target, R_root_world, f), None), (d, p.travel),
+        jnp.asarray(pulls[1:], dw.qpos.dtype))
+    return force_report(d.qpos, travel, p.pen_obj, p.pen_env, p.contacts)
 
-    (d, travel), _ = jax.lax.scan(pull, (d, jnp.zeros((), dw.qpos.dtype)), jnp.asarray(pulls, dw.qpos.dtype))
-    return force_report(d.qpos, travel, pen_obj, pen_env, contacts)
+  def first(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
+    d, p = closed(mw, dw, dj, obj_pos, obj_quat, R_root_world, q)
+    return p._replace(state=tuple(getattr(d, k) for k in STATE))
 
-  return one
+  def more(mw, dw, p: Pulled, f_world):
+    d = dw.replace(**dict(zip(STATE, p.state)))
+    d, travel = pull(mw, d, p.travel, p.ref, p.target, p.R_root_world, f_world)
+    return p._replace(state=tuple(getattr(d, k) for k in STATE), travel=travel)
+
+  return whole, first, more

@@ -16,6 +16,7 @@ import io
 import sys
 
 ABSENT = "No module named 'warp'"
+NOTICES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
 
 def _import_quietly():
@@ -26,7 +27,7 @@ def _import_quietly():
   with contextlib.redirect_stdout(out):
     from mujoco import mjx
   for line in out.getvalue().splitlines():
-    if not (line.startswith(("Failed to import warp:", "Failed to import mujoco_warp:")) and line.endswith(ABSENT)):
+    if not (line.startswith(NOTICES) and line.endswith(ABSENT)):
       print(line)
   return mjx
 
