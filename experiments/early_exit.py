@@ -5,13 +5,13 @@ a projection onto MuJoCo Warp's measured GPU step cost.
 
 Why: the force protocol succeeds only if the object's largest travel over all six pulls stays
 within MAX_DISPLACEMENT, so a grasp that has passed it after pull k has failed for good, and the
-pulls after k cannot change its outcome. A batched check could then run pull by pull and compact
-the batch between pulls. Whether that pays depends on when grasps fail, which this script counts
+pulls after k cannot change its outcome. So a batched check can run pull by pull and compact the
+batch between pulls (SimOptions(impl="warp", early_exit=True) does). Whether that pays depends on when grasps fail, which this script counts
 in C MuJoCo (trojax.sim.check.reference_travel_by_pull, float64), and on how MuJoCo Warp's step
 time scales with the batch. On the H100 (docs/BENCHMARKS.md, 2026-12-22) a step costs a + b * N
-for N worlds. The fit through the 4,096- and 16,384-grasp rows is in COST below. The projection
-is that model, not a measurement: it ignores the host round trip and the recompiles between
-pulls, which bucketing the batch sizes would bound.
+for N worlds, fitted through the 4,096- and 16,384-grasp rows (MEASURED below). The projection
+is that model, not a measurement: it ignores the host round trip and the compiles of each new
+batch size between pulls (early_exit rounds the sizes up to powers of two, which bounds them).
 
 Grasps: bench_sim's own set (32 distinct approach grasps, seed 0, 5 mm standoff), whose
 throughput the GPU rows measured, and `--grasps` more at seed 1 with 0 and 5 mm standoffs (as in

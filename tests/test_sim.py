@@ -121,7 +121,7 @@ def test_c_mujoco_reference_agrees(setup, force, clutter):
 
 
 def test_travel_by_pull_is_the_running_largest_travel(setup):
-  """The force check's travel after each pull (what an early exit would read) rises, ends at the
+  """The force check's travel after each pull (what SimOptions.early_exit reads on MuJoCo Warp) rises, ends at the
   report's displacement, and passes MAX_DISPLACEMENT exactly for the grasps that fail."""
   hand, scene = setup["hand"], setup["single"]
   travel = reference_travel_by_pull(hand, scene, setup["T"], setup["q"])
@@ -130,7 +130,7 @@ def test_travel_by_pull_is_the_running_largest_travel(setup):
   assert (np.diff(travel, axis=1) >= 0).all()
   np.testing.assert_array_equal(travel[:, -1], rep.displacement)
   np.testing.assert_array_equal((travel > MAX_DISPLACEMENT).any(1), ~rep.success)
-  # The open hand lets go in the first pull: an early exit would skip five of its six.
+  # The open hand lets go in the first pull: early exit skips five of its six.
   assert travel[1, 0] > MAX_DISPLACEMENT and not rep.success[1]
 
 

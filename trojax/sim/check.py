@@ -175,7 +175,8 @@ def reference_travel_by_pull(hand, scene: Scene, T_world_root, q, *, signs=None,
                              progress: bool = False, workers: int = 1) -> np.ndarray:
   """(G,6) m: the force check's largest object travel so far after each of its six pulls, in C
   MuJoCo (the last column is GraspReport.displacement). A grasp has failed for good once a value
-  passes MAX_DISPLACEMENT, which is what an early exit could use (experiments/early_exit.py)."""
+  passes MAX_DISPLACEMENT, which SimOptions.early_exit relies on (experiments/early_exit.py counts
+  how soon grasps fail)."""
   rows, = _reference_rows(hand, [(scene, T_world_root, q)], "force", signs, options, description,
                           progress, workers)
   return np.array([r["travel_by_pull"] for r in rows], np.float64).reshape(len(rows), len(_DIRECTIONS))
