@@ -121,8 +121,9 @@ def test_c_mujoco_reference_agrees(setup, force, clutter):
 
 
 def test_travel_by_pull_is_the_running_largest_travel(setup):
-  """The force check's travel after each pull (what SimOptions.early_exit reads on MuJoCo Warp) rises, ends at the
-  report's displacement, and passes MAX_DISPLACEMENT exactly for the grasps that fail."""
+  """The force check's travel after each pull (what SimOptions.early_exit reads on MuJoCo Warp)
+  rises, ends at the report's displacement, and passes MAX_DISPLACEMENT exactly for the grasps
+  that fail."""
   hand, scene = setup["hand"], setup["single"]
   travel = reference_travel_by_pull(hand, scene, setup["T"], setup["q"])
   rep = reference_check_grasps(hand, scene, setup["T"], setup["q"], protocol="force")
