@@ -122,6 +122,20 @@ def test_warp_contacts_sets_the_allocation(setup):
     SimOptions(warp_contacts=0)
 
 
+def test_iteration_cap_notices_are_off_and_overflows_still_warn(setup):
+  """The protocol's 10/10 iteration caps are deliberate, so MuJoCo Warp's per-step notice of
+  reaching them is off; the overflows that drop contacts or rows still print."""
+  from mujoco import mjx
+  from mujoco.mjx.third_party import mujoco_warp as mjw
+
+  sim = build_sim(setup["hand"], setup["desc"], setup["single"], "force", WARP)
+  on = int(warp_runner(sim, np.ones(setup["hand"].num_joints)).mw.opt._impl.warn_overflow)
+  assert int(mjx.put_model(sim.model, impl="warp").opt._impl.warn_overflow) == int(mjw.OverflowType.ALL)
+  assert not on & (mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+  for kind in (mjw.OverflowType.NEFC, mjw.OverflowType.NARROWPHASE, mjw.OverflowType.BROADPHASE):
+    assert on & kind, kind
+
+
 def test_warp_graph_picks_mjx_graph_mode(setup):
   """SimOptions.warp_graph reaches the MuJoCo Warp model MJX steps; None keeps MJX's choice (JAX
   capture on the CPU)."""

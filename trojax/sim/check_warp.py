@@ -93,10 +93,22 @@ def warp_runner(sim: Sim, signs) -> "WarpRunner":
   with float32():
     mj = mjx.put_model(sim.model)  # the JAX model, for the contact queries
     dj = mjx.make_data(mj)
-    mw = mjx.put_model(sim.model, impl="warp", **kw)
+    mw = _quiet_iteration_caps(mjx.put_model(sim.model, impl="warp", **kw))
   whole, first, more = _one_grasp(sim, np.asarray(signs), mj)
   batched = lambda f, axes=(None, None, None, 0, 0, 0, 0): jax.jit(jax.vmap(f, in_axes=axes))
   return WarpRunner(sim, batched(whole), mw, dj, batched(first), batched(more, (None, None, 0, None)))
+
+
+def _quiet_iteration_caps(mw):
+  """mw without MuJoCo Warp's per-step notices that a world's solver or line search stopped at its
+  iteration cap. The protocol caps both at 10 on purpose (Isaac Gym's settings; C MuJoCo's
+  outcomes need no more, experiments/solver_iterations.py), and with elliptic cones some world
+  reaches a cap in most steps: hundreds of lines a call. Overflows that drop contacts or
+  constraint rows, which change the physics, still print."""
+  from mujoco.mjx.third_party import mujoco_warp as mjw
+
+  caps = int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+  return mw.tree_replace({"opt._impl.warn_overflow": int(mw.opt._impl.warn_overflow) & ~caps})
 
 
 def _import_warp():
