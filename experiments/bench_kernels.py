@@ -77,8 +77,8 @@ def main(argv=None) -> None:
     sys.exit("bench_kernels: a GPU benchmark (the kernels are Triton); no GPU here")
   rows = []
   for name in args.presets:
-    cfg = model.preset(name).denoiser
-    keys = model.preset(name).patches.num_object + model.preset(name).patches.num_env
+    preset = model.preset(name)
+    cfg, keys = preset.denoiser, preset.patches.num_object + preset.patches.num_env
     for B in args.grasps:
       for K in [{"scene": keys, "rr": LINKS}[b] for b in args.blocks]:
         for warps in args.num_warps:

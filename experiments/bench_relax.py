@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
-from bench_sim import load, target_object  # noqa: E402
+from bench_sim import loaded_hands, target_object  # noqa: E402
 
 from trojax.scene import Scene  # noqa: E402
 from trojax.sim import reference_check_grasps  # noqa: E402
@@ -67,10 +67,7 @@ def main(argv=None) -> None:
   mesh, object_name = target_object(args.object)
   scene = Scene.single(mesh)
   rows = []
-  for name in args.hands:
-    hand, desc = load(name)
-    if hand is None:
-      continue
+  for _, hand, desc in loaded_hands(args.hands):
     rows.append(bench_hand(hand, desc, scene, args.grasps, args.sink))
     print(rows[-1], flush=True)
   text = benchlib.table(["hand", "grasps", "first relax call s", "relax ms/grasp", "fingers opened", "wrists backed off",

@@ -61,6 +61,13 @@ def target_object(name: str):
     return random_hull(seed=0, extent=0.09), "procedural hull (seed 0, 9 cm)"
 
 
+def table_scene(name: str):
+  """(scene, object label): the object `name` (or target_object's fallback) resting on a table,
+  the scene of bench_sim and of the experiments that share its grasps."""
+  mesh, label = target_object(name)
+  return Scene.tabletop(mesh, key=jax.random.key(0)), label
+
+
 def load(name: str):
   from trojax.hand.library import load_description
 
@@ -69,6 +76,15 @@ def load(name: str):
   except TrojaxError as e:
     print(f"hand {name!r} skipped: {e}", file=sys.stderr)
     return None, None
+
+
+def loaded_hands(names):
+  """(name, hand, description) for each of `names` that loads; the others are skipped (load says
+  why on stderr)."""
+  for name in names:
+    hand, desc = load(name)
+    if hand is not None:
+      yield name, hand, desc
 
 
 def grasps(hand, desc, scene, batch: int, distinct: int, *, seed: int = 0, standoff: float = 0.005):
@@ -147,15 +163,11 @@ def main(argv=None) -> None:
                    object_hull_vertices=args.object_hull_vertices, cone=args.cone,
                    iterations=args.iterations, ls_iterations=args.ls_iterations,
                    impratio=10.0 if args.cone == "elliptic" else 1.0)
-  mesh, object_name = target_object(args.object)
-  scene = Scene.tabletop(mesh, key=jax.random.key(0))
+  scene, object_name = table_scene(args.object)
   exits = (False, True) if args.early_exit else (False,)
   warp_rows = [(c, g, e) for c in args.warp_contacts for g in args.warp_graph for e in exits]  # a row each
   rows = []
-  for name in args.hands:
-    hand, desc = load(name)
-    if hand is None:
-      continue
+  for name, hand, desc in loaded_hands(args.hands):
     for protocol in args.protocols:
       for impl in ([] if args.c_only else args.impls):
         if impl == "warp" and protocol != "force":

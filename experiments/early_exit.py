@@ -6,9 +6,9 @@ a projection onto MuJoCo Warp's measured GPU step cost.
 Why: the force protocol succeeds only if the object's largest travel over all six pulls stays
 within MAX_DISPLACEMENT, so a grasp that has passed it after pull k has failed for good, and the
 pulls after k cannot change its outcome. So a batched check can run pull by pull and compact the
-batch between pulls (SimOptions(impl="warp", early_exit=True) does). Whether that pays depends on when grasps fail, which this script counts
-in C MuJoCo (trojax.sim.check.reference_travel_by_pull, float64), and on how MuJoCo Warp's step
-time scales with the batch. On the H100 (docs/BENCHMARKS.md, 2026-12-22) a step costs a + b * N
+batch between pulls (SimOptions(impl="warp", early_exit=True) does). Whether that pays depends
+on when grasps fail, which this script counts in C MuJoCo (trojax.sim.check.reference_travel_by_pull,
+float64), and on how MuJoCo Warp's step time scales with the batch. On the H100 (docs/BENCHMARKS.md, 2026-12-22) a step costs a + b * N
 for N worlds, fitted through the 4,096- and 16,384-grasp rows (MEASURED below). The projection
 is that model, not a measurement: it ignores the host round trip and the compiles of each new
 batch size between pulls (early_exit rounds the sizes up to powers of two, which bounds them).
@@ -24,14 +24,12 @@ import argparse
 import sys
 from pathlib import Path
 
-import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
-from bench_sim import grasps, load, target_object  # noqa: E402
+from bench_sim import grasps, loaded_hands, table_scene  # noqa: E402
 
-from trojax.scene import Scene  # noqa: E402
 from trojax.sim.build import SimOptions  # noqa: E402
 from trojax.sim.check import CLOSE_S, FORCE_S, MAX_DISPLACEMENT, reference_travel_by_pull  # noqa: E402
 
@@ -39,8 +37,9 @@ from trojax.sim.check import CLOSE_S, FORCE_S, MAX_DISPLACEMENT, reference_trave
 # 16,384 grasps x 1,400 steps (docs/BENCHMARKS.md, 2026-12-22): Shadow 1,675 and 2,631 grasps/s,
 # Allegro 1,918 and 3,164.
 MEASURED = {"shadow": ((4096, 1675.0), (16384, 2631.0)), "allegro": ((4096, 1918.0), (16384, 3164.0))}
-STEPS_CLOSE, STEPS_PULL = int(round(CLOSE_S / SimOptions.timestep)), int(round(FORCE_S / SimOptions.timestep))
-STEPS = STEPS_CLOSE + 6 * STEPS_PULL
+# Steps of the closing phase and of each of the six pulls, and of a whole grasp.
+PHASE_STEPS_7 = np.array([round(CLOSE_S / SimOptions.timestep)] + [round(FORCE_S / SimOptions.timestep)] * 6)
+STEPS = int(PHASE_STEPS_7.sum())
 
 
 def step_cost(hand: str) -> tuple[float, float]:
@@ -62,14 +61,12 @@ def alive_by_phase(travel_Gx6) -> np.ndarray:
 
 def grasps_per_second(a: float, b: float, n: float, alive_7: np.ndarray) -> float:
   """n grasps over the phases' steps, each phase's step at a + b * (its alive worlds)."""
-  steps_7 = np.array([STEPS_CLOSE] + [STEPS_PULL] * 6)
-  return n / float(np.sum(steps_7 * (a + b * n * alive_7)))
+  return n / float(np.sum(PHASE_STEPS_7 * (a + b * n * alive_7)))
 
 
 def asymptote(b: float, alive_7: np.ndarray) -> float:
   """grasps/s as the batch grows without bound (a's share vanishes)."""
-  steps_7 = np.array([STEPS_CLOSE] + [STEPS_PULL] * 6)
-  return 1.0 / (b * float(np.sum(steps_7 * alive_7)))
+  return 1.0 / (b * float(np.sum(PHASE_STEPS_7 * alive_7)))
 
 
 def main(argv=None) -> None:
@@ -82,13 +79,9 @@ def main(argv=None) -> None:
                  help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   opt = SimOptions(cone="elliptic", impratio=10.0)
-  mesh, object_name = target_object(args.object)
-  scene = Scene.tabletop(mesh, key=jax.random.key(0))
+  scene, object_name = table_scene(args.object)
   rows = []
-  for name in args.hands:
-    hand, desc = load(name)
-    if hand is None:
-      continue
+  for name, hand, desc in loaded_hands(args.hands):
     a, b = step_cost(name)
     sets = [("bench_sim's 32 (seed 0, 5 mm)", 32, 0, 0.005)]
     sets += [(f"{args.grasps} (seed 1, {s * 1e3:g} mm)", args.grasps, 1, s) for s in (0.0, 0.005)]
@@ -98,7 +91,7 @@ def main(argv=None) -> None:
                                         progress=True, workers=args.workers)
       alive = alive_by_phase(travel)
       held = int((np.isfinite(travel[:, -1]) & (travel[:, -1] <= MAX_DISPLACEMENT)).sum())
-      work = float(np.sum(np.array([STEPS_CLOSE] + [STEPS_PULL] * 6) * alive)) / STEPS
+      work = float(np.sum(PHASE_STEPS_7 * alive)) / STEPS
       rows.append([name, label, f"{held}/{n}", " ".join(f"{x:.2f}" for x in alive[1:]), work,
                    grasps_per_second(a, b, 16384, np.ones(7)), grasps_per_second(a, b, 16384, alive),
                    asymptote(b, np.ones(7)), asymptote(b, alive)])

@@ -21,14 +21,12 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
-from bench_sim import grasps, load, target_object  # noqa: E402
+from bench_sim import grasps, loaded_hands, table_scene  # noqa: E402
 
-from trojax.scene import Scene  # noqa: E402
 from trojax.sim.build import SimOptions  # noqa: E402
 from trojax.sim.check import reference_check_grasps  # noqa: E402
 
@@ -56,13 +54,9 @@ def main(argv=None) -> None:
   args = p.parse_args(argv)
   full = SimOptions.iterations
   ls = args.fewer if args.fewer_ls is None else args.fewer_ls
-  mesh, object_name = target_object(args.object)
-  scene = Scene.tabletop(mesh, key=jax.random.key(0))
+  scene, object_name = table_scene(args.object)
   rows = []
-  for name in args.hands:
-    hand, desc = load(name)
-    if hand is None:
-      continue
+  for name, hand, desc in loaded_hands(args.hands):
     for standoff in (0.0, 0.005):
       T, q = grasps(hand, desc, scene, args.grasps, args.grasps, seed=1, standoff=standoff)
       for cone in args.cones:

@@ -19,12 +19,11 @@ import dataclasses
 import sys
 from pathlib import Path
 
-import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
-from bench_sim import grasps, load, target_object  # noqa: E402
+from bench_sim import grasps, loaded_hands, table_scene  # noqa: E402
 
 
 def peaks(hand, desc, scene, T, q, opt):
@@ -54,7 +53,6 @@ def peaks(hand, desc, scene, T, q, opt):
 
 
 def main(argv=None) -> None:
-  from trojax.scene import Scene
   from trojax.sim.build import SimOptions, build_sim
   from trojax.sim.check_warp import CONTACTS_PER_PAIR
 
@@ -64,14 +62,10 @@ def main(argv=None) -> None:
   p.add_argument("--object", default="pybullet_random/000")
   p.add_argument("--cone", default="elliptic", choices=["elliptic", "pyramidal"])
   a = p.parse_args(argv)
-  mesh, obj_name = target_object(a.object)
-  scene = Scene.tabletop(mesh, key=jax.random.key(0))  # bench_sim's scene
+  scene, obj_name = table_scene(a.object)
   opt = dataclasses.replace(SimOptions(), cone=a.cone)
   rows = []
-  for name in a.hands:
-    hand, desc = load(name)
-    if hand is None:
-      continue
+  for name, hand, desc in loaded_hands(a.hands):
     T, q = grasps(hand, desc, scene, a.grasps, a.grasps)
     sim = build_sim(hand, desc, scene, "force", opt)
     pk = peaks(hand, desc, scene, T, q, opt)

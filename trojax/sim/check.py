@@ -179,7 +179,7 @@ def reference_travel_by_pull(hand, scene: Scene, T_world_root, q, *, signs=None,
   how soon grasps fail)."""
   rows, = _reference_rows(hand, [(scene, T_world_root, q)], "force", signs, options, description,
                           progress, workers)
-  return np.array([r["travel_by_pull"] for r in rows], np.float64).reshape(len(rows), len(_DIRECTIONS))
+  return np.array([r["travel_by_pull"] for r in rows], np.float64)
 
 
 def _reference_rows(hand, jobs, protocol, signs, options, description, progress, workers) -> list[list[dict]]:

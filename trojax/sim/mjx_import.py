@@ -21,8 +21,7 @@ NOTICES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
 def _import_quietly():
   if "mujoco.mjx" in sys.modules:  # imported already (by the caller): nothing left to hold back
-    from mujoco import mjx
-    return mjx
+    return sys.modules["mujoco.mjx"]
   out = io.StringIO()
   with contextlib.redirect_stdout(out):
     from mujoco import mjx
