@@ -1,11 +1,12 @@
 """Pallas kernels against their jnp references at the model's shapes (kernels/, issue 6).
 
   python experiments/bench_kernels.py [--grasps 256] [--presets 10M 0.2B] [--repeats 20]
-                                      [--num-warps 4] [--blocks scene rr]
+                                      [--num-warps 4] [--rows 1 256] [--blocks scene rr]
 
-kernels.edge_softmax.pallas against kernels.edge_softmax.reference, both jitted and vmapped over
-grasps x links as the denoiser calls them, for each preset's scene block (K = P + E = 50 keys) and
-robot block (K = 25): the median time of one block's call, the edge bytes it must read (B x L x K x
+kernels.edge_softmax.pallas against kernels.edge_softmax.reference, both jitted, on the 25 links
+of a graph and vmapped over grasps as the denoiser calls them, for each preset's scene block
+(K = P + E = 50 keys) and robot block (K = 25), for each `--rows` (key rows a program takes:
+1 gives one query a program, the first version's blocking): the median time of one block's call, the edge bytes it must read (B x L x K x
 edge dim, bf16) over that time against HBM's nominal bandwidth, and the largest difference between
 the two (weights, and edge means relative to their largest). A GPU benchmark: on the CPU the
 kernel runs emulated (interpret), which says nothing about speed, so it is skipped there.
@@ -45,24 +46,28 @@ def inputs(B: int, K: int, H: int, E: int, seed: int = 0):
 
 
 def batched(fn, scale: float):
-  return jax.jit(jax.vmap(jax.vmap(lambda qe, b, e: fn(qe, b, e, scale))))
+  """fn on (links, ...) per grasp, vmapped over grasps."""
+  return jax.jit(jax.vmap(lambda qe, b, e: fn(qe, b, e, scale)))
 
 
-def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int) -> list:
+def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int, rows: int) -> list:
   qe, bias, e = inputs(B, K, H, E)
   scale = 1.0 / np.sqrt(E // H)
-  kernel = lambda *x: ks.pallas(*x, num_warps=warps)
-  ker, ref = batched(kernel, scale), batched(ks.reference, scale)
+  kernel = lambda *x: ks.pallas(*x, num_warps=warps, rows=rows)
+  reference = jax.vmap(ks.reference, in_axes=(0, 0, 0, None))
+  ker, ref = batched(kernel, scale), batched(reference, scale)
   a_k, m_k = jax.block_until_ready(ker(qe, bias, e))
   a_r, m_r = jax.block_until_ready(ref(qe, bias, e))
   da = float(jnp.abs(a_k - a_r).max())
+  m_k, m_r = m_k.astype(jnp.float32), m_r.astype(jnp.float32)
   dm = float(jnp.abs(m_k - m_r).max() / jnp.abs(m_r).max())
   t_k = benchlib.median_seconds(lambda: jax.block_until_ready(ker(qe, bias, e)), repeats=repeats)
   t_r = benchlib.median_seconds(lambda: jax.block_until_ready(ref(qe, bias, e)), repeats=repeats)
   edge_bytes = B * LINKS * K * E * 2
   bw = hbm_bandwidth()
   frac = lambda t: "n/a" if bw is None else 100 * edge_bytes / t / bw
-  return [B, K, H, E, warps, edge_bytes / 1e6, t_r * 1e6, t_k * 1e6, t_r / t_k, frac(t_r), frac(t_k), da, dm]
+  Q = ks.queries_per_program(LINKS, K, H, rows)
+  return [B, K, H, E, warps, Q, edge_bytes / 1e6, t_r * 1e6, t_k * 1e6, t_r / t_k, frac(t_r), frac(t_k), da, dm]
 
 
 def main(argv=None) -> None:
@@ -71,6 +76,7 @@ def main(argv=None) -> None:
   p.add_argument("--presets", nargs="+", default=["10M", "0.2B"])
   p.add_argument("--repeats", type=int, default=20)
   p.add_argument("--num-warps", type=int, nargs="+", default=[ks.NUM_WARPS])
+  p.add_argument("--rows", type=int, nargs="+", default=[1, ks.ROWS])
   p.add_argument("--blocks", nargs="+", default=["scene", "rr"], choices=["scene", "rr"])
   args = p.parse_args(argv)
   if jax.default_backend() != "gpu":
@@ -82,13 +88,14 @@ def main(argv=None) -> None:
     for B in args.grasps:
       for K in [{"scene": keys, "rr": LINKS}[b] for b in args.blocks]:
         for warps in args.num_warps:
-          rows.append([name] + bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats, warps))
-          print(rows[-1], flush=True)
-  text = benchlib.table(["preset", "grasps", "keys", "heads", "edge dim", "warps", "edge MB", "reference µs",
+          for r in args.rows:
+            rows.append([name] + bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats, warps, r))
+            print(rows[-1], flush=True)
+  text = benchlib.table(["preset", "grasps", "keys", "heads", "edge dim", "warps", "queries a program", "edge MB", "reference µs",
                          "kernel µs", "speed-up", "reference % of HBM", "kernel % of HBM",
                          "max |Δa|", "max |Δē| / max |ē|"], rows)
   benchlib.record(f"Edge-softmax kernel against its reference ({benchlib.device_name()})", text +
-                  "\n\nOne block's call, vmapped over grasps x 25 links; bf16 edges and queries, "
+                  "\n\nOne block's call on 25 links, vmapped over grasps; bf16 edges and queries, "
                   "float32 bias; medians after a warm-up call. % of HBM: the edge bytes alone over "
                   "the time, against the nominal bandwidth (H100 SXM 3.35 TB/s, H200 4.8 TB/s).")
 

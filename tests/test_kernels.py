@@ -28,6 +28,20 @@ def inputs(K, H, E, dtype, *, masked=(), seed=0):
   return qe, bias, jax.random.normal(k3, (K, E), jnp.float32).astype(dtype)
 
 
+def batch(N, K, H, E, dtype, *, masked=(), seed=0):
+  """N queries' inputs stacked: (N,H,E), (N,K,H), (N,K,E)."""
+  rows = [inputs(K, H, E, dtype, masked=masked, seed=seed + n) for n in range(N)]
+  return tuple(jnp.stack([r[i] for r in rows]) for i in range(3))
+
+
+def assert_matches_float64(out, qe, bias, e, scale, *, a_atol, ebar_rtol):
+  a, ebar = (np.asarray(jnp.asarray(x, jnp.float32), np.float64) for x in out)
+  for n in range(len(qe)):
+    a64, ebar64 = numpy_edge_softmax(qe[n], bias[n], e[n], scale)
+    np.testing.assert_allclose(a[n], a64, atol=a_atol, err_msg=f"query {n}")
+    np.testing.assert_allclose(ebar[n], ebar64, atol=ebar_rtol * np.abs(ebar64).max(), err_msg=f"query {n}")
+
+
 # 10M's scene and RR blocks; heads and channels that are not powers of two; edges wider than a
 # chunk and not a multiple of one; a key set smaller than Triton's smallest dot.
 SHAPES = [(50, 4, 256), (25, 4, 256), (50, 12, 768), (7, 3, 40), (33, 6, 300)]
@@ -36,42 +50,71 @@ SHAPES = [(50, 4, 256), (25, 4, 256), (50, 12, 768), (7, 3, 40), (33, 6, 300)]
 @pytest.mark.parametrize("K,H,E", SHAPES)
 @pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
 def test_edge_softmax_kernel_matches_float64(K, H, E, dtype):
-  qe, bias, e = inputs(K, H, E, jnp.dtype(dtype), masked=(0, K // 2))
+  """Seven queries: with ROWS' 256 rows a program takes several of them (5 at K = 50, 7 at
+  K = 7), and a last program fewer (7 = 5 + 2 at K = 50, 7 = 3 + 3 + 1 at K = 33 with 6 heads)."""
+  qe, bias, e = batch(7, K, H, E, jnp.dtype(dtype), masked=(0, K // 2))
   scale = 1.0 / np.sqrt(E)
   a, ebar = ks.pallas(qe, bias, e, scale, interpret=True)
-  a64, ebar64 = numpy_edge_softmax(qe, bias, e, scale)
-  # bf16 rounds the weights once more before the edge mean (as the model's matmuls do).
+  assert a.dtype == jnp.float32 and ebar.dtype == jnp.dtype(dtype) and ebar.shape == (7, H, E)
+  # bf16 rounds the weights once more before the edge mean (as the model's matmuls do), and
+  # stores the mean in bf16.
   tol = 1e-5 if dtype == "float32" else 1e-2
-  np.testing.assert_allclose(np.asarray(a), a64, atol=1e-6 if dtype == "float32" else 1e-5)
-  np.testing.assert_allclose(np.asarray(ebar), ebar64, atol=tol * np.abs(ebar64).max())
-  assert np.all(np.asarray(a)[[0, K // 2]] == 0)  # masked keys get no weight
-  np.testing.assert_allclose(np.asarray(a).sum(axis=0), 1.0, atol=1e-5)
+  assert_matches_float64((a, ebar), qe, bias, e, scale, a_atol=1e-6 if dtype == "float32" else 1e-5,
+                         ebar_rtol=tol)
+  assert np.all(np.asarray(a)[:, [0, K // 2]] == 0)  # masked keys get no weight
+  np.testing.assert_allclose(np.asarray(a).sum(axis=1), 1.0, atol=1e-5)
+
+
+@pytest.mark.parametrize("rows", [1, 64, 100, 512])
+def test_every_blocking_gives_the_same_result(rows):
+  """One query a program (rows <= K), a slab that is not a power of two (100 = 4 x 25), and
+  more rows than the queries fill (all 6 in one program): each query's softmax is its own."""
+  qe, bias, e = batch(6, 25, 4, 64, jnp.float32, masked=(3,), seed=7)
+  assert ks.queries_per_program(6, 25, 4, rows) == {1: 1, 64: 2, 100: 4, 512: 6}[rows]
+  out = ks.pallas(qe, bias, e, 0.25, interpret=True, rows=rows)
+  assert_matches_float64(out, qe, bias, e, 0.25, a_atol=1e-6, ebar_rtol=1e-5)
+
+
+def test_queries_per_program_bounds_rows_and_columns():
+  assert ks.queries_per_program(25, 50, 4) == 5  # 10M's scene block: 250 of 256 rows
+  assert ks.queries_per_program(25, 25, 4) == 10  # its robot block
+  assert ks.queries_per_program(25, 50, 12) == 5 and ks.queries_per_program(25, 25, 12) == 5  # 0.2B: 60 columns
+  assert ks.queries_per_program(3, 50, 4) == 3  # never more than there are
+  assert ks.queries_per_program(25, 300, 4) == 1  # more keys than rows: one a program
 
 
 @pytest.mark.parametrize("K,H,E", SHAPES[:2])
 def test_reference_matches_float64_and_the_kernel(K, H, E):
-  qe, bias, e = inputs(K, H, E, jnp.bfloat16, seed=1)
-  ref, ker = ks.reference(qe, bias, e, 0.125), ks.pallas(qe, bias, e, 0.125, interpret=True)
-  a64, ebar64 = numpy_edge_softmax(qe, bias, e, 0.125)
-  np.testing.assert_allclose(np.asarray(ref[0]), a64, atol=1e-5)
+  qe, bias, e = batch(5, K, H, E, jnp.bfloat16, seed=1)
+  ref = jax.vmap(lambda *x: ks.reference(*x, 0.125))(qe, bias, e)
+  ker = ks.pallas(qe, bias, e, 0.125, interpret=True)
+  assert_matches_float64(ref, qe, bias, e, 0.125, a_atol=1e-5, ebar_rtol=1e-2)
   np.testing.assert_allclose(np.asarray(ker[0]), np.asarray(ref[0]), atol=1e-6)
-  np.testing.assert_allclose(np.asarray(ker[1]), np.asarray(ref[1]), atol=1e-2 * np.abs(ebar64).max())
+  np.testing.assert_allclose(np.asarray(ker[1], np.float32), np.asarray(ref[1], np.float32),
+                             atol=1e-2 * float(jnp.abs(ref[1].astype(jnp.float32)).max()))
 
 
-def test_kernel_vmaps_over_queries_and_grasps():
-  """vmap is how the model calls it (links, then grasps): it becomes the kernel's grid."""
-  rows = [[inputs(9, 2, 48, jnp.float32, seed=3 * b + l) for l in range(3)] for b in range(2)]
-  qe, bias, e = (jnp.stack([jnp.stack([r[i] for r in row]) for row in rows]) for i in range(3))
-  a, ebar = jax.vmap(jax.vmap(lambda *x: ks.pallas(*x, 0.5, interpret=True)))(qe, bias, e)
+def test_kernel_vmaps_over_grasps():
+  """vmap over grasps is how the model calls it: it becomes the grid's outer axis."""
+  per_grasp = [batch(3, 9, 2, 48, jnp.float32, seed=10 * b) for b in range(2)]
+  qe, bias, e = (jnp.stack([g[i] for g in per_grasp]) for i in range(3))
+  a, ebar = jax.vmap(lambda *x: ks.pallas(*x, 0.5, interpret=True))(qe, bias, e)
   for b in range(2):
-    for l in range(3):
-      a64, ebar64 = numpy_edge_softmax(qe[b, l], bias[b, l], e[b, l], 0.5)
-      np.testing.assert_allclose(np.asarray(a[b, l]), a64, atol=1e-6)
-      np.testing.assert_allclose(np.asarray(ebar[b, l]), ebar64, atol=1e-5)
+    assert_matches_float64((a[b], ebar[b]), qe[b], bias[b], e[b], 0.5, a_atol=1e-6, ebar_rtol=1e-5)
+
+
+def test_kernel_lowers_to_triton():
+  """What the GPU gets: the kernel's Triton IR, lowered here for CUDA (no GPU needed), at 10M's
+  and 0.2B's shapes and under the grasps' vmap. Interpret mode never sees Triton's lowering."""
+  for K, H, E in [(50, 4, 256), (25, 12, 768)]:
+    args = batch(25, K, H, E, jnp.bfloat16)
+    f = jax.jit(jax.vmap(lambda *x: ks.pallas(*x, 0.125)))
+    text = f.trace(*(jnp.stack([x, x]) for x in args)).lower(lowering_platforms=("cuda",)).as_text()
+    assert text.count("xla.gpu.triton") == 1 and 'name = "edge_softmax"' in text
 
 
 def test_edge_softmax_gradient_matches_finite_differences(monkeypatch):
   monkeypatch.setattr(ks, "implementation", lambda: "interpret")
-  qe, bias, e = (jnp.asarray(x, jnp.float64) for x in inputs(6, 2, 20, jnp.float32, seed=4))
+  qe, bias, e = (jnp.asarray(x, jnp.float64) for x in batch(2, 6, 2, 20, jnp.float32, seed=4))
   loss = lambda qe, bias, e: sum(jnp.sum(jnp.sin(y)) for y in ks.edge_softmax(qe, bias, e, 0.3))
   check_grads(loss, (qe, bias, e), order=1, modes=["rev"], atol=1e-4, rtol=1e-4)

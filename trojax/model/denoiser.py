@@ -146,15 +146,14 @@ def edge_attention(cfg: DenoiserConfig, q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_E
 
 
 def _fused_attention(q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_ExHxd, wv_ExHxd, mask_K):
-  """The factored order with kernels.edge_softmax per query link (weights and edge mean)."""
+  """The factored order with kernels.edge_softmax over the query links (weights and edge mean)."""
   dt, d = e_GxKxE.dtype, q_GxHxd.shape[-1]
   qe_GxHxE = jnp.einsum("lhd,ehd->lhe", q_GxHxd, wk_ExHxd)
   node_GxKxH = jnp.einsum("lhd,khd->lkh", q_GxHxd, k_KxHxd, preferred_element_type=jnp.float32)
   bias_GxKxH = jnp.where(mask_K[None, :, None], node_GxKxH / math.sqrt(d), -1e30)
-  softmax = lambda qe, b, e: edge_softmax(qe, b, e, 1.0 / math.sqrt(d))
-  a_GxKxH, ebar_GxHxE = jax.vmap(softmax)(qe_GxHxE, bias_GxKxH, e_GxKxE)
+  a_GxKxH, ebar_GxHxE = edge_softmax(qe_GxHxE, bias_GxKxH, e_GxKxE, 1.0 / math.sqrt(d))
   return (jnp.einsum("lkh,khd->lhd", a_GxKxH.astype(dt), v_KxHxd) +
-          jnp.einsum("lhe,ehd->lhd", ebar_GxHxE.astype(dt), wv_ExHxd))
+          jnp.einsum("lhe,ehd->lhd", ebar_GxHxE, wv_ExHxd))
 
 
 def _modulate(h_GxD, shift_D, scale_D):
