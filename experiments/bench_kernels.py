@@ -1,12 +1,13 @@
 """Pallas kernels against their jnp references at the model's shapes (kernels/, issue 6).
 
   python experiments/bench_kernels.py [--grasps 256] [--presets 10M 0.2B] [--repeats 20]
-                                      [--num-warps 4] [--rows 1 256] [--blocks scene rr]
+                                      [--num-warps 4] [--queries 1 4] [--stages 1 2]
+                                      [--blocks scene rr]
 
 kernels.edge_softmax.pallas against kernels.edge_softmax.reference, both jitted, on the 25 links
 of a graph and vmapped over grasps as the denoiser calls them, for each preset's scene block
-(K = P + E = 50 keys) and robot block (K = 25), for each `--rows` (key rows a program takes:
-1 gives one query a program, the first version's blocking): the median time of one block's call, the edge bytes it must read (B x L x K x
+(K = P + E = 50 keys) and robot block (K = 25), for each blocking (`--queries` a program, in a
+loop Triton pipelines `--stages` deep): the median time of one block's call, the edge bytes it must read (B x L x K x
 edge dim, bf16) over that time against HBM's nominal bandwidth, and the largest difference between
 the two (weights, and edge means relative to their largest). A GPU benchmark: on the CPU the
 kernel runs emulated (interpret), which says nothing about speed, so it is skipped there.
@@ -50,10 +51,10 @@ def batched(fn, scale: float):
   return jax.jit(jax.vmap(lambda qe, b, e: fn(qe, b, e, scale)))
 
 
-def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int, rows: int) -> list:
+def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int, queries: int, stages: int) -> list:
   qe, bias, e = inputs(B, K, H, E)
   scale = 1.0 / np.sqrt(E // H)
-  kernel = lambda *x: ks.pallas(*x, num_warps=warps, rows=rows)
+  kernel = lambda *x: ks.pallas(*x, num_warps=warps, queries=queries, stages=stages)
   reference = jax.vmap(ks.reference, in_axes=(0, 0, 0, None))
   ker, ref = batched(kernel, scale), batched(reference, scale)
   a_k, m_k = jax.block_until_ready(ker(qe, bias, e))
@@ -66,8 +67,22 @@ def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int, rows: 
   edge_bytes = B * LINKS * K * E * 2
   bw = hbm_bandwidth()
   frac = lambda t: "n/a" if bw is None else 100 * edge_bytes / t / bw
-  Q = ks.queries_per_program(LINKS, K, H, rows)
-  return [B, K, H, E, warps, Q, edge_bytes / 1e6, t_r * 1e6, t_k * 1e6, t_r / t_k, frac(t_r), frac(t_k), da, dm]
+  return [B, K, H, E, warps, queries, stages, edge_bytes / 1e6, t_r * 1e6, t_k * 1e6, t_r / t_k, frac(t_r), frac(t_k), da, dm]
+
+
+def best_tilings(rows: list) -> list:
+  """(preset, queries, stages) of each preset's fastest blocking over its blocks (at the first
+  warp count and batch), among those that ran."""
+  total: dict = {}
+  for r in rows:
+    if isinstance(r[10], float) and r[1] == rows[0][1] and r[5] == rows[0][5]:
+      key = (r[0], r[6], r[7])
+      total[key] = total.get(key, 0.0) + r[10]
+  best = {}
+  for (name, q, st), t in total.items():
+    if name not in best or t < best[name][1]:
+      best[name] = ((q, st), t)
+  return [(name, *qs) for name, (qs, _) in best.items()]
 
 
 def main(argv=None) -> None:
@@ -76,7 +91,8 @@ def main(argv=None) -> None:
   p.add_argument("--presets", nargs="+", default=["10M", "0.2B"])
   p.add_argument("--repeats", type=int, default=20)
   p.add_argument("--num-warps", type=int, nargs="+", default=[ks.NUM_WARPS])
-  p.add_argument("--rows", type=int, nargs="+", default=[1, ks.ROWS])
+  p.add_argument("--queries", type=int, nargs="+", default=[1, 4])
+  p.add_argument("--stages", type=int, nargs="+", default=[1, 2])
   p.add_argument("--blocks", nargs="+", default=["scene", "rr"], choices=["scene", "rr"])
   args = p.parse_args(argv)
   if jax.default_backend() != "gpu":
@@ -88,10 +104,15 @@ def main(argv=None) -> None:
     for B in args.grasps:
       for K in [{"scene": keys, "rr": LINKS}[b] for b in args.blocks]:
         for warps in args.num_warps:
-          for r in args.rows:
-            rows.append([name] + bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats, warps, r))
+          for q, st in [(q, st) for q in args.queries for st in (args.stages if q > 1 else [1])]:
+            try:
+              rows.append([name] + bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats, warps, q, st))
+            except jax.errors.JaxRuntimeError as err:  # e.g. a tiling over the shared memory
+              rows.append([name, B, K, cfg.heads, cfg.edge_dim, warps, q, st] + [str(err)[:60]] + [""] * 7)
             print(rows[-1], flush=True)
-  text = benchlib.table(["preset", "grasps", "keys", "heads", "edge dim", "warps", "queries a program", "edge MB", "reference µs",
+  for name, q, st in best_tilings(rows):
+    print(f"BEST {name} {q} {st}")  # device/kernels.sh passes it to bench_sample
+  text = benchlib.table(["preset", "grasps", "keys", "heads", "edge dim", "warps", "queries a program", "stages", "edge MB", "reference µs",
                          "kernel µs", "speed-up", "reference % of HBM", "kernel % of HBM",
                          "max |Δa|", "max |Δē| / max |ē|"], rows)
   benchlib.record(f"Edge-softmax kernel against its reference ({benchlib.device_name()})", text +

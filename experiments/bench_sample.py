@@ -1,7 +1,8 @@
 """Sampling speed: grasps/s with and without IK, latency, denoiser FLOPs and fraction of bf16 peak.
 
   python experiments/bench_sample.py [--presets 10M 0.2B] [--batches 1 16 256]
-                                     [--edge-attention factored dense] [--hand procedural:10]
+                                     [--edge-attention factored dense fused fused:4:2]
+                                     [--hand procedural:10]
 
 For each preset and edge-attention mode (same function, different evaluation order: see
 trojax/model/denoiser.py): `trojax.sample` (diffusion + 8-seed IK) and `trojax.sample.denoise`
@@ -36,6 +37,7 @@ import trojax  # noqa: E402
 from trojax import model  # noqa: E402
 from trojax.model import denoiser, graph  # noqa: E402
 from trojax.sample import denoise  # noqa: E402
+from kernels import edge_softmax as ks  # noqa: E402
 
 PEAK = benchlib.PEAK
 
@@ -102,6 +104,18 @@ def forward_bench(params, hand, batch: int, repeats: int):
   return sec, None if flops is None else flops / batch
 
 
+def kernel_tiling(mode: str) -> str:
+  """"fused:Q:S" -> "fused" with kernels.edge_softmax's QUERIES = Q and STAGES = S for what is
+  traced next (plain "fused": 1 and 1); the caches are cleared, since the tiling is read when a
+  program is traced and the jitted samplers are keyed on the model's config alone."""
+  order, *tiling = mode.split(":")
+  if tiling and (order != "fused" or len(tiling) != 2):
+    sys.exit(f"bench_sample: --edge-attention {mode!r}: a tiling is fused:QUERIES:STAGES")
+  ks.QUERIES, ks.STAGES = map(int, tiling) if tiling else (1, 1)
+  jax.clear_caches()
+  return order
+
+
 def main(argv=None) -> None:
   p = argparse.ArgumentParser(description=__doc__)
   p.add_argument("--presets", nargs="+", default=["10M", "0.2B"])
@@ -117,8 +131,9 @@ def main(argv=None) -> None:
   rows, latency, forward = [], [], []
   for name in args.presets:
     for mode in args.edge_attention:
+      order = kernel_tiling(mode)
       cfg = model.preset(name)
-      cfg = dataclasses.replace(cfg, denoiser=dataclasses.replace(cfg.denoiser, edge_attention=mode,
+      cfg = dataclasses.replace(cfg, denoiser=dataclasses.replace(cfg.denoiser, edge_attention=order,
                                                                   scan_layers=not args.unroll))
       params = model.init(cfg, key=jax.random.key(0))
       steps = cfg.diffusion.steps

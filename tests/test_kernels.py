@@ -50,12 +50,11 @@ SHAPES = [(50, 4, 256), (25, 4, 256), (50, 12, 768), (7, 3, 40), (33, 6, 300)]
 @pytest.mark.parametrize("K,H,E", SHAPES)
 @pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
 def test_edge_softmax_kernel_matches_float64(K, H, E, dtype):
-  """Seven queries: with ROWS' 256 rows a program takes several of them (5 at K = 50, 7 at
-  K = 7), and a last program fewer (7 = 5 + 2 at K = 50, 7 = 3 + 3 + 1 at K = 33 with 6 heads)."""
-  qe, bias, e = batch(7, K, H, E, jnp.dtype(dtype), masked=(0, K // 2))
+  """Three queries in two programs of two (the last runs one past the end, masked)."""
+  qe, bias, e = batch(3, K, H, E, jnp.dtype(dtype), masked=(0, K // 2))
   scale = 1.0 / np.sqrt(E)
-  a, ebar = ks.pallas(qe, bias, e, scale, interpret=True)
-  assert a.dtype == jnp.float32 and ebar.dtype == jnp.dtype(dtype) and ebar.shape == (7, H, E)
+  a, ebar = ks.pallas(qe, bias, e, scale, interpret=True, queries=2)
+  assert a.dtype == jnp.float32 and ebar.dtype == jnp.dtype(dtype) and ebar.shape == (3, H, E)
   # bf16 rounds the weights once more before the edge mean (as the model's matmuls do), and
   # stores the mean in bf16.
   tol = 1e-5 if dtype == "float32" else 1e-2
@@ -65,22 +64,13 @@ def test_edge_softmax_kernel_matches_float64(K, H, E, dtype):
   np.testing.assert_allclose(np.asarray(a).sum(axis=1), 1.0, atol=1e-5)
 
 
-@pytest.mark.parametrize("rows", [1, 64, 100, 512])
-def test_every_blocking_gives_the_same_result(rows):
-  """One query a program (rows <= K), a slab that is not a power of two (100 = 4 x 25), and
-  more rows than the queries fill (all 6 in one program): each query's softmax is its own."""
+@pytest.mark.parametrize("queries", [1, 4, 6, 9])
+def test_every_blocking_gives_the_same_result(queries):
+  """One query a program, a loop that leaves a remainder (6 = 4 + 2), one program for all, and
+  more queries a program than there are."""
   qe, bias, e = batch(6, 25, 4, 64, jnp.float32, masked=(3,), seed=7)
-  assert ks.queries_per_program(6, 25, 4, rows) == {1: 1, 64: 2, 100: 4, 512: 6}[rows]
-  out = ks.pallas(qe, bias, e, 0.25, interpret=True, rows=rows)
+  out = ks.pallas(qe, bias, e, 0.25, interpret=True, queries=queries, stages=2)
   assert_matches_float64(out, qe, bias, e, 0.25, a_atol=1e-6, ebar_rtol=1e-5)
-
-
-def test_queries_per_program_bounds_rows_and_columns():
-  assert ks.queries_per_program(25, 50, 4) == 5  # 10M's scene block: 250 of 256 rows
-  assert ks.queries_per_program(25, 25, 4) == 10  # its robot block
-  assert ks.queries_per_program(25, 50, 12) == 5 and ks.queries_per_program(25, 25, 12) == 5  # 0.2B: 60 columns
-  assert ks.queries_per_program(3, 50, 4) == 3  # never more than there are
-  assert ks.queries_per_program(25, 300, 4) == 1  # more keys than rows: one a program
 
 
 @pytest.mark.parametrize("K,H,E", SHAPES[:2])
@@ -105,10 +95,10 @@ def test_kernel_vmaps_over_grasps():
 
 def test_kernel_lowers_to_triton():
   """What the GPU gets: the kernel's Triton IR, lowered here for CUDA (no GPU needed), at 10M's
-  and 0.2B's shapes and under the grasps' vmap. Interpret mode never sees Triton's lowering."""
-  for K, H, E in [(50, 4, 256), (25, 12, 768)]:
+  and 0.2B's shapes (one query a program, and a pipelined loop of four) under the grasps' vmap. Interpret mode never sees Triton's lowering."""
+  for (K, H, E), queries in [((50, 4, 256), 1), ((25, 12, 768), 4)]:
     args = batch(25, K, H, E, jnp.bfloat16)
-    f = jax.jit(jax.vmap(lambda *x: ks.pallas(*x, 0.125)))
+    f = jax.jit(jax.vmap(lambda *x: ks.pallas(*x, 0.125, queries=queries, stages=2)))
     text = f.trace(*(jnp.stack([x, x]) for x in args)).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("xla.gpu.triton") == 1 and 'name = "edge_softmax"' in text
 
