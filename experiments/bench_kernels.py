@@ -104,7 +104,9 @@ def main(argv=None) -> None:
     for B in args.grasps:
       for K in [{"scene": keys, "rr": LINKS}[b] for b in args.blocks]:
         for warps in args.num_warps:
-          for q, st in [(q, st) for q in args.queries for st in (args.stages if q > 1 else [1])]:
+          # the stages that run: cut to what shared memory holds, each blocking once
+          fit = lambda st: ks.fit_stages(K, cfg.heads, cfg.edge_dim, 2, st)
+          for q, st in dict.fromkeys((q, fit(st)) for q in args.queries for st in (args.stages if q > 1 else [1])):
             try:
               rows.append([name] + bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats, warps, q, st))
             except jax.errors.JaxRuntimeError as err:  # e.g. a tiling over the shared memory

@@ -104,14 +104,17 @@ def forward_bench(params, hand, batch: int, repeats: int):
   return sec, None if flops is None else flops / batch
 
 
+DEFAULT_TILING = (ks.QUERIES, ks.STAGES)
+
+
 def kernel_tiling(mode: str) -> str:
   """"fused:Q:S" -> "fused" with kernels.edge_softmax's QUERIES = Q and STAGES = S for what is
-  traced next (plain "fused": 1 and 1); the caches are cleared, since the tiling is read when a
-  program is traced and the jitted samplers are keyed on the model's config alone."""
+  traced next (plain "fused": the module's defaults); the caches are cleared, since the tiling is
+  read when a program is traced and the jitted samplers are keyed on the model's config alone."""
   order, *tiling = mode.split(":")
   if tiling and (order != "fused" or len(tiling) != 2):
     sys.exit(f"bench_sample: --edge-attention {mode!r}: a tiling is fused:QUERIES:STAGES")
-  ks.QUERIES, ks.STAGES = map(int, tiling) if tiling else (1, 1)
+  ks.QUERIES, ks.STAGES = map(int, tiling) if tiling else DEFAULT_TILING
   jax.clear_caches()
   return order
 

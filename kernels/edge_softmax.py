@@ -34,8 +34,9 @@ import jax.numpy as jnp
 MIN_DOT = 16  # Triton's tl.dot needs every dimension >= 16
 CHUNK = 256  # edge channels a program holds at once; wider edges are swept in chunks
 NUM_WARPS = 4  # Triton warps per program
-QUERIES = 1  # queries a program runs, one after another (bench_kernels sweeps it)
-STAGES = 1  # Triton's software-pipelining depth over that loop
+QUERIES = 4  # queries a program runs, one after another (bench_kernels sweeps it)
+STAGES = 3  # Triton's software-pipelining depth over that loop, as deep as shared memory allows
+SHARED_BYTES = 232_448  # shared memory a Triton program may take on the H100 and H200 (227 KiB)
 
 
 def reference(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0):
@@ -53,6 +54,27 @@ def reference(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0):
   a_KxH = jax.nn.softmax(logits_KxH, axis=0)
   ebar_HxE = jnp.einsum("kh,ke->he", a_KxH.astype(e_KxE.dtype), e_KxE, preferred_element_type=f32)
   return a_KxH, ebar_HxE.astype(e_KxE.dtype)
+
+
+def shared_bytes(K: int, H: int, E: int, itemsize: int, stages: int, chunk: int = CHUNK) -> int:
+  """The shared memory a program takes at a pipelining depth: stages - 1 copies of the loads
+  that feed its dots (the edges once when they are one chunk, else once a pass, and qe) and two
+  float32 (keys x chunk) tiles of dot scratch. Fitted to the H100's overflows of 2026-12-22: it
+  gives the 352,256 bytes Triton asked for at 0.2B's scene block, 2 stages, exactly, and every
+  blocking that ran there fits."""
+  Kp, Hp, C = _pow2(K, MIN_DOT), _pow2(H, MIN_DOT), min(chunk, _pow2(E, MIN_DOT))
+  n = -(-E // C)
+  edge_tiles = 1 if n == 1 else 2 * n  # one chunk stays loaded; wider rows are read once a pass
+  per_stage = (edge_tiles * Kp * C + n * Hp * C) * itemsize
+  return (stages - 1) * per_stage + 2 * Kp * C * 4
+
+
+def fit_stages(K: int, H: int, E: int, itemsize: int, stages: int, chunk: int = CHUNK) -> int:
+  """The deepest pipelining up to `stages` whose shared memory fits (1 always does: nothing is
+  multi-buffered), so one setting serves every block and preset."""
+  while stages > 1 and shared_bytes(K, H, E, itemsize, stages, chunk) > SHARED_BYTES:
+    stages -= 1
+  return max(1, stages)
 
 
 def _pow2(n: int, floor: int = 1) -> int:
@@ -126,10 +148,11 @@ def pallas(qe_NxHxE, bias_NxKxH, e_NxKxE, scale: float = 1.0, *, interpret: bool
            chunk: int = CHUNK):
   """The kernel on N queries (a (N,K,H) float32, ebar (N,H,E) in the edges' dtype);
   `interpret=True` runs it on any backend (tests). `queries` and `stages` default to QUERIES
-  and STAGES as they are at the call (bench_sample sets them)."""
-  N = bias_NxKxH.shape[0]
+  and STAGES as they are at the call (bench_sample sets them); stages are cut to what shared
+  memory holds (`fit_stages`)."""
+  (N, K, H), E = bias_NxKxH.shape, e_NxKxE.shape[-1]
   Q = max(1, min(N, QUERIES if queries is None else queries))
-  stages = STAGES if stages is None else stages
+  stages = fit_stages(K, H, E, jnp.dtype(e_NxKxE.dtype).itemsize, STAGES if stages is None else stages, chunk)
   return _pallas(qe_NxHxE, bias_NxKxH, e_NxKxE, float(scale), interpret=interpret, num_warps=num_warps,
                  Q=Q, stages=stages, chunk=chunk)
 

@@ -73,6 +73,19 @@ def test_every_blocking_gives_the_same_result(queries):
   assert_matches_float64(out, qe, bias, e, 0.25, a_atol=1e-6, ebar_rtol=1e-5)
 
 
+def test_stages_are_cut_to_the_shared_memory_the_h100_had():
+  """The shared-memory model against what Triton did on the H100 (2026-12-22, bf16 edges): the
+  one size it reported exactly, and the blockings that ran or overflowed, by preset and block."""
+  assert ks.shared_bytes(50, 12, 768, 2, stages=2) == 352_256  # 0.2B's scene block, its message
+  ran = {(50, 4, 256): 3, (25, 4, 256): 3, (50, 12, 768): 1, (25, 12, 768): 2}  # deepest that ran
+  for (K, H, E), deepest in ran.items():
+    assert ks.fit_stages(K, H, E, 2, stages=3) == deepest, (K, H, E)
+    assert ks.shared_bytes(K, H, E, 2, deepest) <= ks.SHARED_BYTES
+    if deepest < 3:  # one deeper overflowed
+      assert ks.shared_bytes(K, H, E, 2, deepest + 1) > ks.SHARED_BYTES
+  assert ks.fit_stages(1024, 16, 4096, 4, stages=3) == 1  # nothing fits: one stage still runs
+
+
 @pytest.mark.parametrize("K,H,E", SHAPES[:2])
 def test_reference_matches_float64_and_the_kernel(K, H, E):
   qe, bias, e = batch(5, K, H, E, jnp.bfloat16, seed=1)
