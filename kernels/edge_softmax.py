@@ -13,7 +13,9 @@ them for the dots and the softmax. With Q queries a program runs them in a loop,
 software-pipelines over `stages` (the next query's loads issued while this one computes). The
 first version (one query a program) read at 27% of HBM bandwidth on the H100, and a block-
 diagonal variant that took 2 queries' slab in one pair of dots ran 0.71x of it and 5 queries
-overflowed shared memory (docs/BENCHMARKS.md, 2026-12-22). Keys, heads and edge channels are
+overflowed shared memory. The loop at 4 queries x 3 stages made 10M's sampling 1.14x faster than
+XLA's factored order, against 1.11x at one query (docs/BENCHMARKS.md, 2026-12-22). Deeper
+pipelines take more shared memory, so `stages` is cut to what fits (`shared_bytes`). Keys, heads and edge channels are
 padded to powers of two by masked loads (Triton's tensors must be), so callers pass the model's
 own shapes. The edge mean is stored in the edges' dtype (accumulated in float32), as the factored
 order's einsum stores it: a float32 edge mean was a sixth of 0.2B's bytes around the call.
