@@ -2,12 +2,12 @@
 
   python experiments/bench_kernels.py [--grasps 256] [--presets 10M 0.2B] [--repeats 20]
                                       [--num-warps 4] [--queries 1 4] [--stages 1 2]
-                                      [--blocks scene rr]
+                                      [--chunks 256] [--blocks scene rr]
 
 kernels.edge_softmax.pallas against kernels.edge_softmax.reference, both jitted, on the 25 links
 of a graph and vmapped over grasps as the denoiser calls them, for each preset's scene block
 (K = P + E = 50 keys) and robot block (K = 25), for each blocking (`--queries` a program, in a
-loop Triton pipelines `--stages` deep): the median time of one block's call, the edge bytes it must read (B x L x K x
+loop Triton pipelines `--stages` deep, `--chunks` edge channels at a time): the median time of one block's call, the edge bytes it must read (B x L x K x
 edge dim, bf16) over that time against HBM's nominal bandwidth, and the largest difference between
 the two (weights, and edge means relative to their largest). A GPU benchmark: on the CPU the
 kernel runs emulated (interpret), which says nothing about speed, so it is skipped there.
@@ -51,10 +51,11 @@ def batched(fn, scale: float):
   return jax.jit(jax.vmap(lambda qe, b, e: fn(qe, b, e, scale)))
 
 
-def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int, queries: int, stages: int) -> list:
+def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int, queries: int, stages: int,
+                chunk: int) -> list:
   qe, bias, e = inputs(B, K, H, E)
   scale = 1.0 / np.sqrt(E // H)
-  kernel = lambda *x: ks.pallas(*x, num_warps=warps, queries=queries, stages=stages)
+  kernel = lambda *x: ks.pallas(*x, num_warps=warps, queries=queries, stages=stages, chunk=chunk)
   reference = jax.vmap(ks.reference, in_axes=(0, 0, 0, None))
   ker, ref = batched(kernel, scale), batched(reference, scale)
   a_k, m_k = jax.block_until_ready(ker(qe, bias, e))
@@ -67,21 +68,22 @@ def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int, querie
   edge_bytes = B * LINKS * K * E * 2
   bw = hbm_bandwidth()
   frac = lambda t: "n/a" if bw is None else 100 * edge_bytes / t / bw
-  return [B, K, H, E, warps, queries, stages, edge_bytes / 1e6, t_r * 1e6, t_k * 1e6, t_r / t_k, frac(t_r), frac(t_k), da, dm]
+  return [edge_bytes / 1e6, t_r * 1e6, t_k * 1e6, t_r / t_k, frac(t_r), frac(t_k), da, dm]
 
 
 def best_tilings(rows: list) -> list:
-  """(preset, queries, stages) of each preset's fastest blocking over its blocks (at the first
-  warp count and batch), among those that ran."""
+  """(preset, queries, stages, chunk) of each preset's fastest blocking summed over its blocks
+  (at the first warp count and batch), among those that ran on every block."""
   total: dict = {}
   for r in rows:
-    if isinstance(r[10], float) and r[1] == rows[0][1] and r[5] == rows[0][5]:
-      key = (r[0], r[6], r[7])
-      total[key] = total.get(key, 0.0) + r[10]
+    if r[1] == rows[0][1] and r[5] == rows[0][5]:
+      key = (r[0], r[6], r[7], r[9])  # the stages asked for: a block may run fewer
+      t = r[12] if isinstance(r[12], float) else float("inf")  # a block that failed rules it out
+      total[key] = total.get(key, 0.0) + t
   best = {}
-  for (name, q, st), t in total.items():
-    if name not in best or t < best[name][1]:
-      best[name] = ((q, st), t)
+  for (name, *blocking), t in total.items():
+    if t < float("inf") and (name not in best or t < best[name][1]):
+      best[name] = (tuple(blocking), t)
   return [(name, *qs) for name, (qs, _) in best.items()]
 
 
@@ -93,6 +95,7 @@ def main(argv=None) -> None:
   p.add_argument("--num-warps", type=int, nargs="+", default=[ks.NUM_WARPS])
   p.add_argument("--queries", type=int, nargs="+", default=[1, 4])
   p.add_argument("--stages", type=int, nargs="+", default=[1, 2])
+  p.add_argument("--chunks", type=int, nargs="+", default=[ks.CHUNK], help="edge channels a program holds at once")
   p.add_argument("--blocks", nargs="+", default=["scene", "rr"], choices=["scene", "rr"])
   args = p.parse_args(argv)
   if jax.default_backend() != "gpu":
@@ -104,17 +107,21 @@ def main(argv=None) -> None:
     for B in args.grasps:
       for K in [{"scene": keys, "rr": LINKS}[b] for b in args.blocks]:
         for warps in args.num_warps:
-          # the stages that run: cut to what shared memory holds, each blocking once
-          fit = lambda st: ks.fit_stages(K, cfg.heads, cfg.edge_dim, 2, st)
-          for q, st in dict.fromkeys((q, fit(st)) for q in args.queries for st in (args.stages if q > 1 else [1])):
-            try:
-              rows.append([name] + bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats, warps, q, st))
-            except jax.errors.JaxRuntimeError as err:  # e.g. a tiling over the shared memory
-              rows.append([name, B, K, cfg.heads, cfg.edge_dim, warps, q, st] + [str(err)[:60]] + [""] * 7)
-            print(rows[-1], flush=True)
-  for name, q, st in best_tilings(rows):
-    print(f"BEST {name} {q} {st}")  # device/kernels.sh passes it to bench_sample
-  text = benchlib.table(["preset", "grasps", "keys", "heads", "edge dim", "warps", "queries a program", "stages", "edge MB", "reference µs",
+          measured = {}  # (queries, stages run, chunk) -> its numbers: asked-for stages cut alike run once
+          for c in args.chunks:
+            for q, st in [(q, st) for q in args.queries for st in (args.stages if q > 1 else [1])]:
+              run = (q, ks.fit_stages(K, cfg.heads, cfg.edge_dim, 2, st, c), c)  # what shared memory holds
+              if run not in measured:
+                try:
+                  measured[run] = bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats, warps, *run)
+                except jax.errors.JaxRuntimeError as err:  # e.g. a tiling over the shared memory
+                  measured[run] = [str(err)[:60]] + [""] * 7
+              rows.append([name, B, K, cfg.heads, cfg.edge_dim, warps, q, st, run[1], c] + measured[run])
+              print(rows[-1], flush=True)
+  for name, q, st, c in best_tilings(rows):
+    print(f"BEST {name} {q} {st} {c}")  # device/kernels.sh passes it to bench_sample
+  text = benchlib.table(["preset", "grasps", "keys", "heads", "edge dim", "warps", "queries a program",
+                         "stages", "stages run", "chunk", "edge MB", "reference µs",
                          "kernel µs", "speed-up", "reference % of HBM", "kernel % of HBM",
                          "max |Δa|", "max |Δē| / max |ē|"], rows)
   benchlib.record(f"Edge-softmax kernel against its reference ({benchlib.device_name()})", text +

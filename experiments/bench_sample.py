@@ -1,7 +1,7 @@
 """Sampling speed: grasps/s with and without IK, latency, denoiser FLOPs and fraction of bf16 peak.
 
   python experiments/bench_sample.py [--presets 10M 0.2B] [--batches 1 16 256]
-                                     [--edge-attention factored dense fused fused:4:2]
+                                     [--edge-attention factored dense fused fused:4:2:128]
                                      [--hand procedural:10]
 
 For each preset and edge-attention mode (same function, different evaluation order: see
@@ -104,17 +104,19 @@ def forward_bench(params, hand, batch: int, repeats: int):
   return sec, None if flops is None else flops / batch
 
 
-DEFAULT_TILING = (ks.QUERIES, ks.STAGES)
+DEFAULT_TILING = (ks.QUERIES, ks.STAGES, ks.CHUNK)
 
 
 def kernel_tiling(mode: str) -> str:
-  """"fused:Q:S" -> "fused" with kernels.edge_softmax's QUERIES = Q and STAGES = S for what is
-  traced next (plain "fused": the module's defaults); the caches are cleared, since the tiling is
-  read when a program is traced and the jitted samplers are keyed on the model's config alone."""
+  """"fused:Q:S[:C]" -> "fused" with kernels.edge_softmax's QUERIES = Q, STAGES = S (and CHUNK = C)
+  for what is traced next (plain "fused": the module's defaults); the caches are cleared, since
+  the tiling is read when a program is traced and the jitted samplers are keyed on the model's
+  config alone."""
   order, *tiling = mode.split(":")
-  if tiling and (order != "fused" or len(tiling) != 2):
-    sys.exit(f"bench_sample: --edge-attention {mode!r}: a tiling is fused:QUERIES:STAGES")
-  ks.QUERIES, ks.STAGES = map(int, tiling) if tiling else DEFAULT_TILING
+  if tiling and (order != "fused" or len(tiling) not in (2, 3) or not all(t.isdigit() for t in tiling)):
+    sys.exit(f"bench_sample: --edge-attention {mode!r}: a tiling is fused:QUERIES:STAGES[:CHUNK]")
+  tiling = [int(t) for t in tiling]
+  ks.QUERIES, ks.STAGES, ks.CHUNK = tiling + list(DEFAULT_TILING[len(tiling):])
   jax.clear_caches()
   return order
 

@@ -58,20 +58,21 @@ def reference(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0):
   return a_KxH, ebar_HxE.astype(e_KxE.dtype)
 
 
-def shared_bytes(K: int, H: int, E: int, itemsize: int, stages: int, chunk: int = CHUNK) -> int:
+def shared_bytes(K: int, H: int, E: int, itemsize: int, stages: int, chunk: int | None = None) -> int:
   """The shared memory a program takes at a pipelining depth: stages - 1 copies of the loads
   that feed its dots (the edges once when they are one chunk, else once a pass, and qe) and two
   float32 (keys x chunk) tiles of dot scratch. Fitted to the H100's overflows of 2026-12-22: it
   gives the 352,256 bytes Triton asked for at 0.2B's scene block, 2 stages, exactly, and every
-  blocking that ran there fits."""
-  Kp, Hp, C = _pow2(K, MIN_DOT), _pow2(H, MIN_DOT), min(chunk, _pow2(E, MIN_DOT))
+  blocking that ran there fits. An SM has 228 KiB, so a program over half of it runs alone on
+  its SM (10M's scene block takes 128 KiB at one stage): `chunk` is the lever on that."""
+  Kp, Hp, C = _pow2(K, MIN_DOT), _pow2(H, MIN_DOT), min(CHUNK if chunk is None else chunk, _pow2(E, MIN_DOT))
   n = -(-E // C)
   edge_tiles = 1 if n == 1 else 2 * n  # one chunk stays loaded; wider rows are read once a pass
   per_stage = (edge_tiles * Kp * C + n * Hp * C) * itemsize
   return (stages - 1) * per_stage + 2 * Kp * C * 4
 
 
-def fit_stages(K: int, H: int, E: int, itemsize: int, stages: int, chunk: int = CHUNK) -> int:
+def fit_stages(K: int, H: int, E: int, itemsize: int, stages: int, chunk: int | None = None) -> int:
   """The deepest pipelining up to `stages` whose shared memory fits (1 always does: nothing is
   multi-buffered), so one setting serves every block and preset."""
   while stages > 1 and shared_bytes(K, H, E, itemsize, stages, chunk) > SHARED_BYTES:
@@ -147,13 +148,16 @@ def _one_query(q, qe_ref, bias_ref, e_ref, a_ref, ebar_ref, *, N, K, H, E, chunk
 
 def pallas(qe_NxHxE, bias_NxKxH, e_NxKxE, scale: float = 1.0, *, interpret: bool = False,
            num_warps: int = NUM_WARPS, queries: int | None = None, stages: int | None = None,
-           chunk: int = CHUNK):
+           chunk: int | None = None):
   """The kernel on N queries (a (N,K,H) float32, ebar (N,H,E) in the edges' dtype);
-  `interpret=True` runs it on any backend (tests). `queries` and `stages` default to QUERIES
-  and STAGES as they are at the call (bench_sample sets them); stages are cut to what shared
-  memory holds (`fit_stages`)."""
+  `interpret=True` runs it on any backend (tests). `queries`, `stages` and `chunk` default to
+  QUERIES, STAGES and CHUNK as they are at the call (bench_sample sets them); stages are cut to
+  what shared memory holds (`fit_stages`)."""
   (N, K, H), E = bias_NxKxH.shape, e_NxKxE.shape[-1]
   Q = max(1, min(N, QUERIES if queries is None else queries))
+  chunk = CHUNK if chunk is None else chunk
+  if chunk < MIN_DOT or chunk & (chunk - 1):
+    raise ValueError(f"edge_softmax: chunk {chunk}: a power of two >= {MIN_DOT} (Triton's tensors)")
   stages = fit_stages(K, H, E, jnp.dtype(e_NxKxE.dtype).itemsize, STAGES if stages is None else stages, chunk)
   return _pallas(qe_NxHxE, bias_NxKxH, e_NxKxE, float(scale), interpret=interpret, num_warps=num_warps,
                  Q=Q, stages=stages, chunk=chunk)

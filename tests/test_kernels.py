@@ -73,6 +73,15 @@ def test_every_blocking_gives_the_same_result(queries):
   assert_matches_float64(out, qe, bias, e, 0.25, a_atol=1e-6, ebar_rtol=1e-5)
 
 
+def test_narrow_chunks_give_the_same_result():
+  """Four 16-channel chunks (the edges read again in the second pass) in a loop of 4 queries."""
+  qe, bias, e = batch(6, 25, 4, 64, jnp.float32, masked=(3,), seed=8)
+  out = ks.pallas(qe, bias, e, 0.25, interpret=True, queries=4, stages=2, chunk=16)
+  assert_matches_float64(out, qe, bias, e, 0.25, a_atol=1e-6, ebar_rtol=1e-5)
+  with pytest.raises(ValueError, match="chunk 48"):
+    ks.pallas(qe, bias, e, 0.25, interpret=True, chunk=48)
+
+
 def test_stages_are_cut_to_the_shared_memory_the_h100_had():
   """The shared-memory model against what Triton did on the H100 (2026-12-22, bf16 edges): the
   one size it reported exactly, and the blockings that ran or overflowed, by preset and block."""
