@@ -19,7 +19,7 @@ from trojax.sim import (REASONS, build_sim, check_grasps, closing_signs, diversi
                         reference_check_scenes)
 from trojax.sim.build import fit_primitive
 from trojax.sim.check import (DISPLACED, MAX_DISPLACEMENT, NOT_LIFTED, PENETRATION_ENV, SUCCESS, MAX_PEN_ENV,
-                              reference_travel_by_pull)
+                              reference_step_timers, reference_travel_by_pull)
 from trojax.sim.grasps import close_until_contact, procedural_box_grasp, with_controls
 
 from compiles import compile_events, compile_seconds
@@ -133,6 +133,24 @@ def test_travel_by_pull_is_the_running_largest_travel(setup):
   np.testing.assert_array_equal((travel > MAX_DISPLACEMENT).any(1), ~rep.success)
   # The open hand lets go in the first pull: early exit skips five of its six.
   assert travel[1, 0] > MAX_DISPLACEMENT and not rep.success[1]
+
+
+def test_step_timers_count_the_protocol_steps(setup):
+  """reference_step_timers: the same report as the plain check, mj_step timed once per protocol
+  step of every grasp (1400 for force, 400 for clutter), stages inside the step, and the timer
+  callback put back after."""
+  hand = setup["hand"]
+  for protocol, scene, steps in (("force", setup["single"], 1400), ("clutter", setup["table"], 400)):
+    plain = reference_check_grasps(hand, scene, setup["T"], setup["q"], protocol=protocol)
+    report, t = reference_step_timers(hand, scene, setup["T"], setup["q"], protocol=protocol)
+    for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(report), strict=True):
+      np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    step_s, n = t["STEP"]
+    assert n == steps * B and step_s > 0
+    assert t["POS_COLLISION"][1] == n and 0 < t["POS_COLLISION"][0] < step_s
+    assert t["COL_BROAD"][0] + t["COL_NARROW"][0] <= t["POS_COLLISION"][0] * 1.001
+    assert 0 < t["CONSTRAINT"][0] < step_s
+  assert mujoco.get_mjcb_time() is None
 
 
 def test_c_mujoco_reference_over_processes_is_the_same(setup):

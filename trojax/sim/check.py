@@ -182,6 +182,42 @@ def reference_travel_by_pull(hand, scene: Scene, T_world_root, q, *, signs=None,
   return np.array([r["travel_by_pull"] for r in rows], np.float64)
 
 
+def reference_step_timers(hand, scene: Scene, T_world_root, q, *, protocol: str = "force", signs=None,
+                          options: SimOptions | None = None, description=None,
+                          progress: bool = False) -> tuple[GraspReport, dict]:
+  """The C MuJoCo check with MuJoCo's stage timers on: (GraspReport, {stage: (seconds, calls)}
+  summed over the grasps' protocol steps), stages as mjtTimer names less "mjTIMER_" ("STEP",
+  "POS_COLLISION", "CONSTRAINT", ...). Says where a step's time goes (experiments/step_cost.py).
+  One process: the timer callback is this process's, set for the call and restored after."""
+  import mujoco
+
+  previous = mujoco.get_mjcb_time()
+  mujoco.set_mjcb_time(_wall_clock())
+  try:
+    rows, = _reference_rows(hand, [(scene, T_world_root, q)], protocol, signs, options, description,
+                            progress, 1)
+  finally:
+    mujoco.set_mjcb_time(previous)
+  total = {k: (sum(r["timers"][k][0] for r in rows), sum(r["timers"][k][1] for r in rows))
+           for k in rows[0]["timers"]}
+  return _report(rows), total
+
+
+def _wall_clock():
+  """A seconds clock for mjcb_time: libgomp's omp_get_wtime, a C function (a Python callable costs
+  about a microsecond each of MuJoCo's ~20 timer calls a step), else time.perf_counter."""
+  import ctypes
+  import ctypes.util
+  import time
+
+  lib = ctypes.util.find_library("gomp")
+  if lib is None:
+    return time.perf_counter
+  clock = ctypes.CDLL(lib).omp_get_wtime
+  clock.restype, clock.argtypes = ctypes.c_double, []
+  return clock
+
+
 def _reference_rows(hand, jobs, protocol, signs, options, description, progress, workers) -> list[list[dict]]:
   from tqdm import tqdm
 
@@ -638,7 +674,8 @@ def _reference_run(sim: Sim, num_joints: int, T, v_grasp, v_start, target) -> di
     # travel_by_pull (the largest travel so far, after each pull) is not in the GraspReport: it
     # says after which pull a grasp had already failed (experiments/early_exit.py).
     return dict(success=ok, displacement=travel, penetration_object=pen_obj,
-                penetration_env=pen_env, contacts=contacts, reason=reason, travel_by_pull=by_pull)
+                penetration_env=pen_env, contacts=contacts, reason=reason, travel_by_pull=by_pull,
+                timers=_timers(d))
   rel = d.xmat[root].reshape(3, 3).T @ (d.xipos[obj] - d.xpos[root])
   z0 = float(d.xipos[obj, 2])
   n_lift = int(round(LIFT_S / dt))
@@ -652,4 +689,14 @@ def _reference_run(sim: Sim, num_joints: int, T, v_grasp, v_start, target) -> di
             (moved > MAX_DISPLACEMENT, MOVED_IN_HAND)]
   reason = next((r for bad, r in checks if bad), SUCCESS)
   return dict(success=reason == SUCCESS, displacement=moved, penetration_object=pen_obj,
-              penetration_env=pen_env, contacts=contacts, reason=reason)
+              penetration_env=pen_env, contacts=contacts, reason=reason, timers=_timers(d))
+
+
+def _timers(d) -> dict:
+  """MuJoCo's stage timers over the protocol's steps ({"STEP": (total, count), "POS_COLLISION":
+  ...}), in the units of the mjcb_time callback; all zero unless one is set
+  (experiments/step_cost.py sets one)."""
+  import mujoco
+
+  return {name.removeprefix("mjTIMER_"): (float(d.timer[int(t)].duration), int(d.timer[int(t)].number))
+          for name, t in mujoco.mjtTimer.__members__.items() if name != "mjNTIMER"}
