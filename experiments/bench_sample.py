@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -181,7 +182,9 @@ def main(argv=None) -> None:
                   "IK 8 seeds x 20 LM iterations (trojax.ik defaults); medians after a warm-up call. Model FLOPs per graph: "
                   "the factored count, the scene's, hand's and timestep's share spread over a scene's grasps "
                   "(`denoiser.flops`; XLA's count with the layer loop unrolled beside it)"
-                  + ("; layer loop unrolled" if args.unroll else "; layer loop as lax.scan") + ".")
+                  + ("; layer loop unrolled" if args.unroll else "; layer loop as lax.scan")
+                  + (f"; XLA_FLAGS={os.environ['XLA_FLAGS'].strip()}" if os.environ.get("XLA_FLAGS", "").strip() else "")
+                  + ".")
 
 
 if __name__ == "__main__":
