@@ -7,7 +7,8 @@ MuJoCo Warp runs the force check on the GPU at about 0.2 µs per world-step beyo
 a step (docs/BENCHMARKS.md, 2026-12-22). That marginal cost caps it near 3,600 grasps/s at any
 batch, so issue 4's 10,000 needs the per-world work itself cut. This asks C MuJoCo (float64, one
 core, its stage timers) which stage that work is: collision (broad and narrow phase), making
-the constraints, or the solver ("the rest": kinematics, inertia, dynamics, integration). It then
+the constraints, the solver, or the smooth dynamics (kinematics, inertia and its factorisation,
+velocity terms, actuation, integration). It then
 checks whether the object's collision hull, capped at fewer vertices, leaves the protocol's
 outcomes alone. Narrow-phase cost grows with the hull's
 vertices, since every support query scans or climbs them.
@@ -39,7 +40,10 @@ from trojax.scene import Scene, collision_shapes, make_object  # noqa: E402
 from trojax.sim.build import SimOptions  # noqa: E402
 from trojax.sim.check import reference_step_timers  # noqa: E402
 
-STAGES = ("POS_COLLISION", "COL_BROAD", "COL_NARROW", "POS_MAKE", "POS_PROJECT", "CONSTRAINT")
+# mjTIMER_ stages as columns (POS_COLLISION holds COL_BROAD and COL_NARROW); the rest of a step is
+# the constraint projection, the passive forces and the sensors, each under 1% here.
+STAGES = ("POS_COLLISION", "COL_BROAD", "COL_NARROW", "POS_MAKE", "CONSTRAINT",
+          ("POS_KINEMATICS", "POS_INERTIA"), ("VELOCITY", "ACTUATION", "ADVANCE"))
 
 
 def capped(obj, vertices: int):
@@ -53,8 +57,7 @@ def row(hand, desc, obj, label: str, n_grasps: int, base=None):
   opt = SimOptions(cone="elliptic", impratio=10.0)
   report, t = reference_step_timers(hand, scene, T, q, options=opt, description=desc)
   step_s, steps = t["STEP"]
-  share = [100 * t[k][0] / step_s for k in STAGES]
-  share.append(100 - share[0] - sum(share[3:]))  # kinematics, inertia, dynamics, integration
+  share = [100 * sum(t[k][0] for k in ((s,) if isinstance(s, str) else s)) / step_s for s in STAGES]
   success = np.asarray(report.success)
   agree = "" if base is None else float(np.mean(success == base))
   verts = sum(len(g.vertices) for g in scene.target.shapes if g.vertices is not None)
@@ -82,7 +85,7 @@ def main(argv=None) -> None:
       print(r, flush=True)
   text = benchlib.table(["hand, object", "hull vertices", "mass g", f"held of {args.grasps}", "agree",
                          "µs a step", "% collision", "% broad", "% narrow", "% make constraints",
-                         "% project", "% solver", "% the rest"], rows)
+                         "% solver", "% kinematics, inertia", "% velocity, actuation, integration"], rows)
   benchlib.record(f"Force-check step cost by stage, C MuJoCo ({benchlib.device_name()})", text +
                   f"\n\n`step_cost.py --grasps {args.grasps}`: bench_sim's approach grasps on a table, "
                   "elliptic cones, Newton 10/10, 5 ms; shares of mjTIMER_STEP (collision = broad + narrow + "
