@@ -6,11 +6,13 @@
 
 kernels.edge_softmax.pallas against kernels.edge_softmax.reference, both jitted, on the 25 links
 of a graph and vmapped over grasps as the denoiser calls them, for each preset's scene block
-(K = P + E = 50 keys) and robot block (K = 25), for each blocking (`--queries` a program, in a
-loop Triton pipelines `--stages` deep, `--chunks` edge channels at a time): the median time of one block's call, the edge bytes it must read (B x L x K x
-edge dim, bf16) over that time against HBM's nominal bandwidth, and the largest difference between
-the two (weights, and edge means relative to their largest). A GPU benchmark: on the CPU the
-kernel runs emulated (interpret), which says nothing about speed, so it is skipped there.
+(K = P + E = 25 + 25 keys: two segments for the kernel, as the model passes them; joined for the
+reference) and robot block (K = 25), for each blocking (`--queries` a program, in a loop Triton
+pipelines `--stages` deep, `--chunks` edge channels at a time): the median time of one block's
+call, the edge bytes it must read (B x L x K x edge dim, bf16) over that time against HBM's
+nominal bandwidth, and the largest difference between the two (weights, and edge means relative
+to their largest). A GPU benchmark: on the CPU the kernel runs emulated (interpret), which says
+nothing about speed, so it is skipped there.
 """
 
 from __future__ import annotations
@@ -51,11 +53,17 @@ def batched(fn, scale: float):
   return jax.jit(jax.vmap(lambda qe, b, e: fn(qe, b, e, scale)))
 
 
-def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int, queries: int, stages: int,
+def bench_block(B: int, K, H: int, E: int, repeats: int, warps: int, queries: int, stages: int,
                 chunk: int) -> list:
-  qe, bias, e = inputs(B, K, H, E)
+  """K: the block's keys, or its key segments (the scene block's object and environment edges,
+  which the kernel takes apart, as the model passes them; the reference reads them joined)."""
+  segs = K if isinstance(K, tuple) else (K,)
+  qe, bias, e = inputs(B, sum(segs), H, E)
   scale = 1.0 / np.sqrt(E // H)
-  kernel = lambda *x: ks.pallas(*x, num_warps=warps, queries=queries, stages=stages, chunk=chunk)
+  cuts = np.cumsum(segs)[:-1].tolist()
+  split = lambda e: tuple(jnp.split(e, cuts, axis=1)) if cuts else e  # per grasp: (links, K, E)
+  kernel = lambda qe, b, e, scale: ks.pallas(qe, b, split(e), scale, num_warps=warps, queries=queries,
+                                             stages=stages, chunk=chunk)
   reference = jax.vmap(ks.reference, in_axes=(0, 0, 0, None))
   ker, ref = batched(kernel, scale), batched(reference, scale)
   a_k, m_k = jax.block_until_ready(ker(qe, bias, e))
@@ -65,7 +73,7 @@ def bench_block(B: int, K: int, H: int, E: int, repeats: int, warps: int, querie
   dm = float(jnp.abs(m_k - m_r).max() / jnp.abs(m_r).max())
   t_k = benchlib.median_seconds(lambda: jax.block_until_ready(ker(qe, bias, e)), repeats=repeats)
   t_r = benchlib.median_seconds(lambda: jax.block_until_ready(ref(qe, bias, e)), repeats=repeats)
-  edge_bytes = B * LINKS * K * E * 2
+  edge_bytes = B * LINKS * sum(segs) * E * 2
   bw = hbm_bandwidth()
   frac = lambda t: "n/a" if bw is None else 100 * edge_bytes / t / bw
   return [edge_bytes / 1e6, t_r * 1e6, t_k * 1e6, t_r / t_k, frac(t_r), frac(t_k), da, dm]
@@ -103,7 +111,7 @@ def main(argv=None) -> None:
   rows = []
   for name in args.presets:
     preset = model.preset(name)
-    cfg, keys = preset.denoiser, preset.patches.num_object + preset.patches.num_env
+    cfg, keys = preset.denoiser, (preset.patches.num_object, preset.patches.num_env)
     for B in args.grasps:
       for K in [{"scene": keys, "rr": LINKS}[b] for b in args.blocks]:
         for warps in args.num_warps:
@@ -116,7 +124,8 @@ def main(argv=None) -> None:
                   measured[run] = bench_block(B, K, cfg.heads, cfg.edge_dim, args.repeats, warps, *run)
                 except jax.errors.JaxRuntimeError as err:  # e.g. a tiling over the shared memory
                   measured[run] = [str(err)[:60]] + [""] * 7
-              rows.append([name, B, K, cfg.heads, cfg.edge_dim, warps, q, st, run[1], c] + measured[run])
+              label = K if isinstance(K, int) else "+".join(map(str, K))
+              rows.append([name, B, label, cfg.heads, cfg.edge_dim, warps, q, st, run[1], c] + measured[run])
               print(rows[-1], flush=True)
   for name, q, st, c in best_tilings(rows):
     print(f"BEST {name} {q} {st} {c}")  # device/kernels.sh passes it to bench_sample

@@ -20,6 +20,11 @@ padded to powers of two by masked loads (Triton's tensors must be), so callers p
 own shapes. The edge mean is stored in the edges' dtype (accumulated in float32), as the factored
 order's einsum stores it: a float32 edge mean was a sixth of 0.2B's bytes around the call.
 
+The keys may come in segments, each its own edge array (the scene block's object and
+environment edges come from two MLPs): the softmax spans them all, so the model never copies
+them into one tensor (that concatenation was a pass over the scene edges a DDIM step, 6.6-8.2% of
+10M's kernel time in the profile of 2026-12-22).
+
 Batched over a leading axis of queries (the links of one graph); vmap over grasps at the edge,
 which becomes the kernel's outer grid axis. `edge_softmax` runs the kernel on a GPU and the
 reference elsewhere (`implementation`); its gradient is the reference's (training does not need
@@ -58,21 +63,22 @@ def reference(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0):
   return a_KxH, ebar_HxE.astype(e_KxE.dtype)
 
 
-def shared_bytes(K: int, H: int, E: int, itemsize: int, stages: int, chunk: int | None = None) -> int:
-  """The shared memory a program takes at a pipelining depth: stages - 1 copies of the loads
-  that feed its dots (the edges once when they are one chunk, else once a pass, and qe) and two
-  float32 (keys x chunk) tiles of dot scratch. Fitted to the H100's overflows of 2026-12-22: it
+def shared_bytes(K, H: int, E: int, itemsize: int, stages: int, chunk: int | None = None) -> int:
+  """The shared memory a program takes at a pipelining depth (K: the keys, or each segment's):
+  stages - 1 copies of the loads that feed its dots (the edges once when they are one chunk,
+  else once a pass, and qe) and two float32 (keys x chunk) tiles of dot scratch. Fitted to the H100's overflows of 2026-12-22: it
   gives the 352,256 bytes Triton asked for at 0.2B's scene block, 2 stages, exactly, and every
   blocking that ran there fits. An SM has 228 KiB, so a program over half of it runs alone on
   its SM (10M's scene block takes 128 KiB at one stage): `chunk` is the lever on that."""
-  Kp, Hp, C = _pow2(K, MIN_DOT), _pow2(H, MIN_DOT), min(CHUNK if chunk is None else chunk, _pow2(E, MIN_DOT))
+  Kp = sum(_pow2(k, MIN_DOT) for k in (K if isinstance(K, (tuple, list)) else (K,)))  # per segment
+  Hp, C = _pow2(H, MIN_DOT), min(CHUNK if chunk is None else chunk, _pow2(E, MIN_DOT))
   n = -(-E // C)
   edge_tiles = 1 if n == 1 else 2 * n  # one chunk stays loaded; wider rows are read once a pass
   per_stage = (edge_tiles * Kp * C + n * Hp * C) * itemsize
   return (stages - 1) * per_stage + 2 * Kp * C * 4
 
 
-def fit_stages(K: int, H: int, E: int, itemsize: int, stages: int, chunk: int | None = None) -> int:
+def fit_stages(K, H: int, E: int, itemsize: int, stages: int, chunk: int | None = None) -> int:
   """The deepest pipelining up to `stages` whose shared memory fits (1 always does: nothing is
   multi-buffered), so one setting serves every block and preset."""
   while stages > 1 and shared_bytes(K, H, E, itemsize, stages, chunk) > SHARED_BYTES:
@@ -91,13 +97,16 @@ def _dot(x, y, cx: int, cy: int):
   return jax.lax.dot_general(x, y, (((cx,), (cy,)), ((), ())), preferred_element_type=acc)
 
 
-def _kernel(qe_ref, bias_ref, e_ref, a_ref, ebar_ref, *, N: int, K: int, H: int, E: int, Q: int,
-            chunk: int, scale: float, interpret: bool):
-  """One program: queries pid Q .. pid Q + Q - 1 of the flat (N H, E), (N K, H), (N K, E) refs."""
+def _kernel(qe_ref, bias_ref, *refs, N: int, Ks: tuple, H: int, E: int, Q: int, chunk: int,
+            scale: float, interpret: bool):
+  """One program: queries pid Q .. pid Q + Q - 1 of the flat (N H, E) queries, (N K, H) bias and
+  one (N K_s, E) edge ref per segment (refs: the segments', then a's and ebar's)."""
   from jax.experimental import pallas as pl
 
+  *e_refs, a_ref, ebar_ref = refs
+
   def one(i, carry):
-    _one_query(pl.program_id(0) * Q + i, qe_ref, bias_ref, e_ref, a_ref, ebar_ref, N=N, K=K, H=H,
+    _one_query(pl.program_id(0) * Q + i, qe_ref, bias_ref, e_refs, a_ref, ebar_ref, N=N, Ks=Ks, H=H,
                E=E, chunk=chunk, scale=scale)
     return carry
 
@@ -110,74 +119,101 @@ def _kernel(qe_ref, bias_ref, e_ref, a_ref, ebar_ref, *, N: int, K: int, H: int,
     jax.lax.fori_loop(0, Q, one, None)
 
 
-def _one_query(q, qe_ref, bias_ref, e_ref, a_ref, ebar_ref, *, N, K, H, E, chunk, scale):
+def _one_query(q, qe_ref, bias_ref, e_refs, a_ref, ebar_ref, *, N, Ks, H, E, chunk, scale):
+  """Query q: logits and softmax over every segment's keys together, then the edge mean summed
+  over the segments, chunk by chunk of edge channels."""
   from jax.experimental.pallas import triton as plgpu
 
-  Kp, Hp, C = _pow2(K, MIN_DOT), _pow2(H, MIN_DOT), min(chunk, _pow2(E, MIN_DOT))
-  k_K, h_H = jnp.arange(Kp), jnp.arange(Hp)
-  kmask_K, hmask_H = (k_K < K) & (q < N), (h_H < H) & (q < N)  # a last program's extra queries
-  row_K, row_H = q * K + k_K, q * H + h_H  # this query's rows of the flat edges and queries
+  K, Hp, C = sum(Ks), _pow2(H, MIN_DOT), min(chunk, _pow2(E, MIN_DOT))
+  h_H = jnp.arange(Hp)
+  hmask_H, row_H = (h_H < H) & (q < N), q * H + h_H  # a last program's extra queries are masked
+  segs, offset = [], 0  # (keys (Kp,), key mask, rows of the segment's edges, rows of bias and a)
+  for Ki in Ks:
+    k = jnp.arange(_pow2(Ki, MIN_DOT))
+    segs.append((k, (k < Ki) & (q < N), q * Ki + k, q * K + offset + k))
+    offset += Ki
   chunks, cached = range(-(-E // C)), {}
 
-  def edges(c):  # (Kp, C), zero where padded; kept when the whole row is one chunk
-    if c not in cached:
+  def edges(i, c):  # segment i's (Kp, C), zero where padded; kept when the row is one chunk
+    if (i, c) not in cached:
+      _, kmask, rows, _ = segs[i]
       ch_C = c * C + jnp.arange(C)
-      m = kmask_K[:, None] & (ch_C < E)[None, :]
-      cached[c] = (ch_C, plgpu.load(e_ref.at[row_K[:, None], ch_C[None, :]], mask=m, other=0.0))
-    return cached[c] if len(chunks) == 1 else cached.pop(c)
+      m = kmask[:, None] & (ch_C < E)[None, :]
+      cached[i, c] = plgpu.load(e_refs[i].at[rows[:, None], ch_C[None, :]], mask=m, other=0.0)
+    return cached[i, c] if len(chunks) == 1 else cached.pop((i, c))
 
-  logits_KxH = jnp.zeros((Kp, Hp), jnp.float32)
+  logits = [jnp.zeros((len(k), Hp), jnp.float32) for k, *_ in segs]
   for c in chunks:
-    ch_C, e_KxC = edges(c)
+    ch_C = c * C + jnp.arange(C)
     m = hmask_H[:, None] & (ch_C < E)[None, :]
     qe_HxC = plgpu.load(qe_ref.at[row_H[:, None], ch_C[None, :]], mask=m, other=0.0)
-    logits_KxH += _dot(e_KxC, qe_HxC, 1, 1)
-  both = kmask_K[:, None] & hmask_H[None, :]
-  bias = plgpu.load(bias_ref.at[row_K[:, None], h_H[None, :]], mask=both, other=0.0)
-  # Padded keys get -inf-like logits (exp -> 0); padded heads are finite rows never stored.
-  logits_KxH = jnp.where(kmask_K[:, None], scale * logits_KxH + bias, -1e30)
-  p_KxH = jnp.exp(logits_KxH - jnp.max(logits_KxH, axis=0)[None, :])
-  a_KxH = p_KxH / jnp.sum(p_KxH, axis=0)[None, :]
-  plgpu.store(a_ref.at[row_K[:, None], h_H[None, :]], a_KxH.astype(a_ref.dtype), mask=both)
+    logits = [l + _dot(edges(i, c), qe_HxC, 1, 1) for i, l in enumerate(logits)]
+  for i, (_, kmask, _, rows) in enumerate(segs):
+    both = kmask[:, None] & hmask_H[None, :]
+    bias = plgpu.load(bias_ref.at[rows[:, None], h_H[None, :]], mask=both, other=0.0)
+    # Padded keys get -inf-like logits (exp -> 0); padded heads are finite rows never stored.
+    logits[i] = jnp.where(kmask[:, None], scale * logits[i] + bias, -1e30)
+  top_H = functools.reduce(jnp.maximum, [jnp.max(l, axis=0) for l in logits])
+  p = [jnp.exp(l - top_H[None, :]) for l in logits]
+  total_H = sum(jnp.sum(x, axis=0) for x in p)
+  a = [x / total_H[None, :] for x in p]
+  for (_, kmask, _, rows), a_KxH in zip(segs, a):
+    plgpu.store(a_ref.at[rows[:, None], h_H[None, :]], a_KxH.astype(a_ref.dtype),
+                mask=kmask[:, None] & hmask_H[None, :])
   for c in chunks:
-    ch_C, e_KxC = edges(c)
-    ebar_HxC = _dot(a_KxH.astype(e_KxC.dtype), e_KxC, 0, 0)
+    ch_C = c * C + jnp.arange(C)
+    ebar_HxC = sum(_dot(a_KxH.astype(e_refs[i].dtype), edges(i, c), 0, 0) for i, a_KxH in enumerate(a))
     plgpu.store(ebar_ref.at[row_H[:, None], ch_C[None, :]], ebar_HxC.astype(ebar_ref.dtype),
                 mask=hmask_H[:, None] & (ch_C < E)[None, :])
+
+
+def segments(e, bias_NxKxH) -> tuple:
+  """The edges as a tuple of (N, K_s, E) segments whose keys, in order, are bias's K; an array
+  is one segment. Raises ValueError naming what does not fit."""
+  segs = tuple(e) if isinstance(e, (tuple, list)) else (e,)
+  (N, K, _) = bias_NxKxH.shape
+  if not segs or any(x.ndim != 3 or x.shape[0] != N or x.shape[2] != segs[0].shape[2] for x in segs):
+    raise ValueError(f"edge_softmax: edges {[x.shape for x in segs]}: expected (N={N}, K_s, E) "
+                     "segments of one width")
+  if sum(x.shape[1] for x in segs) != K:
+    raise ValueError(f"edge_softmax: edge segments of {[x.shape[1] for x in segs]} keys for bias's {K}")
+  return segs
 
 
 def pallas(qe_NxHxE, bias_NxKxH, e_NxKxE, scale: float = 1.0, *, interpret: bool = False,
            num_warps: int = NUM_WARPS, queries: int | None = None, stages: int | None = None,
            chunk: int | None = None):
-  """The kernel on N queries (a (N,K,H) float32, ebar (N,H,E) in the edges' dtype);
-  `interpret=True` runs it on any backend (tests). `queries`, `stages` and `chunk` default to
-  QUERIES, STAGES and CHUNK as they are at the call (bench_sample sets them); stages are cut to
-  what shared memory holds (`fit_stages`)."""
-  (N, K, H), E = bias_NxKxH.shape, e_NxKxE.shape[-1]
+  """The kernel on N queries (a (N,K,H) float32, ebar (N,H,E) in the edges' dtype); the edges
+  an (N,K,E) array or a tuple of key segments (`segments`: the scene block's object and
+  environment edges, never concatenated). `interpret=True` runs it on any backend (tests).
+  `queries`, `stages` and `chunk` default to QUERIES, STAGES and CHUNK as they are at the call
+  (bench_sample sets them); stages are cut to what shared memory holds (`fit_stages`)."""
+  segs = segments(e_NxKxE, bias_NxKxH)
+  (N, _, H), E, Ks = bias_NxKxH.shape, segs[0].shape[-1], tuple(x.shape[1] for x in segs)
   Q = max(1, min(N, QUERIES if queries is None else queries))
   chunk = CHUNK if chunk is None else chunk
   if chunk < MIN_DOT or chunk & (chunk - 1):
     raise ValueError(f"edge_softmax: chunk {chunk}: a power of two >= {MIN_DOT} (Triton's tensors)")
-  stages = fit_stages(K, H, E, jnp.dtype(e_NxKxE.dtype).itemsize, STAGES if stages is None else stages, chunk)
-  return _pallas(qe_NxHxE, bias_NxKxH, e_NxKxE, float(scale), interpret=interpret, num_warps=num_warps,
+  stages = fit_stages(Ks, H, E, jnp.dtype(segs[0].dtype).itemsize, STAGES if stages is None else stages, chunk)
+  return _pallas(qe_NxHxE, bias_NxKxH, segs, float(scale), interpret=interpret, num_warps=num_warps,
                  Q=Q, stages=stages, chunk=chunk)
 
 
 @functools.partial(jax.jit, static_argnames=("scale", "interpret", "num_warps", "Q", "stages", "chunk"))
-def _pallas(qe_NxHxE, bias_NxKxH, e_NxKxE, scale, *, interpret, num_warps, Q, stages, chunk):
+def _pallas(qe_NxHxE, bias_NxKxH, segs, scale, *, interpret, num_warps, Q, stages, chunk):
   from jax.experimental import pallas as pl
   from jax.experimental.pallas import triton as plgpu
 
-  (N, K, H), E = bias_NxKxH.shape, e_NxKxE.shape[-1]
-  dt, f32 = e_NxKxE.dtype, jnp.promote_types(e_NxKxE.dtype, jnp.float32)  # float64 in tests
+  (N, K, H), E, Ks = bias_NxKxH.shape, segs[0].shape[-1], tuple(x.shape[1] for x in segs)
+  dt, f32 = segs[0].dtype, jnp.promote_types(segs[0].dtype, jnp.float32)  # float64 in tests
   a, ebar = pl.pallas_call(
-      functools.partial(_kernel, N=N, K=K, H=H, E=E, Q=Q, chunk=chunk, scale=scale, interpret=interpret),
+      functools.partial(_kernel, N=N, Ks=Ks, H=H, E=E, Q=Q, chunk=chunk, scale=scale, interpret=interpret),
       out_shape=(jax.ShapeDtypeStruct((N * K, H), f32), jax.ShapeDtypeStruct((N * H, E), dt)),
       grid=(-(-N // Q),),
       compiler_params=None if interpret else plgpu.CompilerParams(num_warps=num_warps, num_stages=stages),
       interpret=interpret, name="edge_softmax",
   )(qe_NxHxE.astype(dt).reshape(N * H, E), bias_NxKxH.astype(f32).reshape(N * K, H),
-    e_NxKxE.reshape(N * K, E))
+    *(x.astype(dt).reshape(N * x.shape[1], E) for x in segs))
   return a.reshape(N, K, H), ebar.reshape(N, H, E)
 
 
@@ -187,13 +223,16 @@ def implementation() -> str:
 
 
 def _reference_batch(qe, bias, e, scale):
+  segs = segments(e, bias)
+  e = segs[0] if len(segs) == 1 else jnp.concatenate(segs, axis=1)  # the reference may copy
   return jax.vmap(lambda *x: reference(*x, scale))(qe, bias, e)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
 def edge_softmax(qe_NxHxE, bias_NxKxH, e_NxKxE, scale: float = 1.0):
   """N queries: (a (N,K,H) float32, ebar (N,H,E) in the edges' dtype), the kernel on a GPU and
-  `reference` (vmapped) elsewhere: the same function."""
+  `reference` (vmapped) elsewhere: the same function. The edges are an (N,K,E) array or a tuple
+  of (N,K_s,E) key segments (`segments`)."""
   impl = implementation()
   if impl == "reference":
     return _reference_batch(qe_NxHxE, bias_NxKxH, e_NxKxE, scale)

@@ -82,6 +82,25 @@ def test_narrow_chunks_give_the_same_result():
     ks.pallas(qe, bias, e, 0.25, interpret=True, chunk=48)
 
 
+@pytest.mark.parametrize("dtype,chunk", [("float32", 256), ("bfloat16", 256), ("float32", 16)])
+def test_key_segments_are_one_softmax(dtype, chunk):
+  """Edges in three segments (7, 13 and 5 keys, masked keys in two of them) give what their
+  concatenation gives: one softmax over all 25 keys, one edge mean; over 3 queries in programs of
+  2 and, at chunk 16, in three chunks of edge channels."""
+  dt = jnp.dtype(dtype)
+  qe, bias, e = batch(3, 25, 3, 40, dt, masked=(2, 19), seed=11)
+  segs = (e[:, :7], e[:, 7:20], e[:, 20:])
+  out = ks.pallas(qe, bias, segs, 0.2, interpret=True, queries=2, chunk=chunk)
+  tol = (1e-6, 1e-5) if dtype == "float32" else (1e-5, 1e-2)
+  assert_matches_float64(out, qe, bias, e, 0.2, a_atol=tol[0], ebar_rtol=tol[1])
+  ref = ks._reference_batch(qe, bias, segs, 0.2)
+  np.testing.assert_allclose(np.asarray(ref[0]), np.asarray(out[0]), atol=tol[0])
+  with pytest.raises(ValueError, match=r"segments of \[7, 13\] keys for bias's 25"):
+    ks.pallas(qe, bias, segs[:2], 0.2, interpret=True)
+  with pytest.raises(ValueError, match="of one width"):
+    ks.pallas(qe, bias, (e[:, :7], e[:, 7:, :30]), 0.2, interpret=True)
+
+
 def test_stages_are_cut_to_the_shared_memory_the_h100_had():
   """The shared-memory model against what Triton did on the H100 (2026-12-22, bf16 edges): the
   one size it reported exactly, and the blockings that ran or overflowed, by preset and block."""
@@ -118,10 +137,13 @@ def test_kernel_vmaps_over_grasps():
 def test_kernel_lowers_to_triton():
   """What the GPU gets: the kernel's Triton IR, lowered here for CUDA (no GPU needed), at 10M's
   and 0.2B's shapes (one query a program, and a pipelined loop of four) under the grasps' vmap. Interpret mode never sees Triton's lowering."""
-  for (K, H, E), queries in [((50, 4, 256), 1), ((25, 12, 768), 4)]:
-    args = batch(25, K, H, E, jnp.bfloat16)
-    f = jax.jit(jax.vmap(lambda *x: ks.pallas(*x, 0.125, queries=queries, stages=2)))
-    text = f.trace(*(jnp.stack([x, x]) for x in args)).lower(lowering_platforms=("cuda",)).as_text()
+  for (K, H, E), queries, split in [((50, 4, 256), 1, None), ((25, 12, 768), 4, None), ((50, 4, 256), 4, 25)]:
+    qe, bias, e = batch(25, K, H, E, jnp.bfloat16)
+    edges = e if split is None else (e[:, :split], e[:, split:])  # the scene block's two segments
+    f = jax.jit(jax.vmap(lambda qe, bias, e: ks.pallas(qe, bias, e, 0.125, queries=queries, stages=2)))
+    args = (jnp.stack([x, x]) for x in (qe, bias, edges)) if split is None else \
+        (jnp.stack([qe, qe]), jnp.stack([bias, bias]), tuple(jnp.stack([x, x]) for x in edges))
+    text = f.trace(*args).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("xla.gpu.triton") == 1 and 'name = "edge_softmax"' in text
 
 
@@ -130,3 +152,5 @@ def test_edge_softmax_gradient_matches_finite_differences(monkeypatch):
   qe, bias, e = (jnp.asarray(x, jnp.float64) for x in batch(2, 6, 2, 20, jnp.float32, seed=4))
   loss = lambda qe, bias, e: sum(jnp.sum(jnp.sin(y)) for y in ks.edge_softmax(qe, bias, e, 0.3))
   check_grads(loss, (qe, bias, e), order=1, modes=["rev"], atol=1e-4, rtol=1e-4)
+  # and through key segments, each getting its own gradient
+  check_grads(loss, (qe, bias, (e[:, :2], e[:, 2:])), order=1, modes=["rev"], atol=1e-4, rtol=1e-4)

@@ -26,6 +26,7 @@ Single graph; vmap at the edge.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import jax
@@ -120,38 +121,49 @@ def time_embedding(t, dim: int):
 
 
 def edge_attention(cfg: DenoiserConfig, q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_ExD, wv_ExD, mask_K):
-  """Attention of G queries over K nodes with per-edge key/value offsets -> (G,H,d)."""
+  """Attention of G queries over K nodes with per-edge key/value offsets -> (G,H,d).
+
+  `e_GxKxE` is one (G,K,E) array or a tuple of (G,K_s,E) key segments in key order (the scene
+  block's object and environment edges): the factored and fused orders read each segment where
+  it lies, so the edges are never copied into one tensor (a pass over them a DDIM step).
+  """
   dt, H = cfg.compute_dtype, cfg.heads
-  E, d = e_GxKxE.shape[-1], q_GxHxd.shape[-1]
+  segs = e_GxKxE if isinstance(e_GxKxE, tuple) else (e_GxKxE,)
+  E, d = segs[0].shape[-1], q_GxHxd.shape[-1]
   wk_ExHxd, wv_ExHxd = (w.astype(dt).reshape(E, H, d) for w in (wk_ExD, wv_ExD))
   f32 = jnp.float32
   if cfg.edge_attention == "fused":
-    return _fused_attention(q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_ExHxd, wv_ExHxd, mask_K)
-  if cfg.edge_attention == "dense":
+    return _fused_attention(q_GxHxd, k_KxHxd, v_KxHxd, segs, wk_ExHxd, wv_ExHxd, mask_K)
+  if cfg.edge_attention == "dense":  # the slow order, kept for checking: one tensor is simplest
+    e_GxKxE = jnp.concatenate(segs, axis=1) if len(segs) > 1 else segs[0]
     ek_GxKxHxd = jnp.einsum("lke,ehd->lkhd", e_GxKxE, wk_ExHxd)
     logits_GxKxH = jnp.einsum("lhd,lkhd->lkh", q_GxHxd, k_KxHxd[None] + ek_GxKxHxd,
                               preferred_element_type=f32)
   else:
     qe_GxHxE = jnp.einsum("lhd,ehd->lhe", q_GxHxd, wk_ExHxd)
-    logits_GxKxH = (jnp.einsum("lhd,khd->lkh", q_GxHxd, k_KxHxd, preferred_element_type=f32) +
-                    jnp.einsum("lhe,lke->lkh", qe_GxHxE, e_GxKxE, preferred_element_type=f32))
+    edge_GxKxH = jnp.concatenate([jnp.einsum("lhe,lke->lkh", qe_GxHxE, x, preferred_element_type=f32)
+                                  for x in segs], axis=1)  # H wide: cheap to join
+    logits_GxKxH = jnp.einsum("lhd,khd->lkh", q_GxHxd, k_KxHxd, preferred_element_type=f32) + edge_GxKxH
   logits_GxKxH = jnp.where(mask_K[None, :, None], logits_GxKxH / math.sqrt(d), -1e30)
   a_GxKxH = jax.nn.softmax(logits_GxKxH, axis=1).astype(dt)
   if cfg.edge_attention == "dense":
     ev_GxKxHxd = jnp.einsum("lke,ehd->lkhd", e_GxKxE, wv_ExHxd)
     return jnp.einsum("lkh,lkhd->lhd", a_GxKxH, v_KxHxd[None] + ev_GxKxHxd)
-  ebar_GxHxE = jnp.einsum("lkh,lke->lhe", a_GxKxH, e_GxKxE)
+  starts = [0, *itertools.accumulate(x.shape[1] for x in segs)]
+  ebar_GxHxE = sum(jnp.einsum("lkh,lke->lhe", a_GxKxH[:, lo:hi], x)
+                   for lo, hi, x in zip(starts, starts[1:], segs))
   return (jnp.einsum("lkh,khd->lhd", a_GxKxH, v_KxHxd) +
           jnp.einsum("lhe,ehd->lhd", ebar_GxHxE, wv_ExHxd))
 
 
-def _fused_attention(q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_ExHxd, wv_ExHxd, mask_K):
-  """The factored order with kernels.edge_softmax over the query links (weights and edge mean)."""
-  dt, d = e_GxKxE.dtype, q_GxHxd.shape[-1]
+def _fused_attention(q_GxHxd, k_KxHxd, v_KxHxd, segs, wk_ExHxd, wv_ExHxd, mask_K):
+  """The factored order with kernels.edge_softmax over the query links (weights and edge mean),
+  the edges' key segments passed to the kernel as they are."""
+  dt, d = segs[0].dtype, q_GxHxd.shape[-1]
   qe_GxHxE = jnp.einsum("lhd,ehd->lhe", q_GxHxd, wk_ExHxd)
   node_GxKxH = jnp.einsum("lhd,khd->lkh", q_GxHxd, k_KxHxd, preferred_element_type=jnp.float32)
   bias_GxKxH = jnp.where(mask_K[None, :, None], node_GxKxH / math.sqrt(d), -1e30)
-  a_GxKxH, ebar_GxHxE = edge_softmax(qe_GxHxE, bias_GxKxH, e_GxKxE, 1.0 / math.sqrt(d))
+  a_GxKxH, ebar_GxHxE = edge_softmax(qe_GxHxE, bias_GxKxH, segs, 1.0 / math.sqrt(d))
   return (jnp.einsum("lkh,khd->lhd", a_GxKxH.astype(dt), v_KxHxd) +
           jnp.einsum("lhe,ehd->lhd", ebar_GxHxE, wv_ExHxd))
 
@@ -196,11 +208,12 @@ def scene_tokens(p: dict, cfg: DenoiserConfig, scene: graph.SceneNodes):
 
 
 def edge_features(p: dict, cfg: DenoiserConfig, x_Gx9, scene: graph.SceneNodes):
-  """RR (G,G,E) and scene (G,P+E,E) edge features in the compute dtype."""
+  """RR (G,G,E) and scene edge features in the compute dtype; the scene's as the key segments
+  ((G,P,E) object, (G,E_env,E) environment) that edge_attention takes, in the scene tokens'
+  order."""
   dt = cfg.compute_dtype
   rr, orr, er = graph.edges(x_Gx9, scene)
-  e_scene = jnp.concatenate([nn.mlp(p["edge_or"], orr, dt), nn.mlp(p["edge_er"], er, dt)], axis=1)
-  return nn.mlp(p["edge_rr"], rr, dt), e_scene
+  return nn.mlp(p["edge_rr"], rr, dt), (nn.mlp(p["edge_or"], orr, dt), nn.mlp(p["edge_er"], er, dt))
 
 
 def apply(p: dict, cfg: DenoiserConfig, x_Gx9, t, links: graph.LinkInputs,
