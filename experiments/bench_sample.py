@@ -183,7 +183,7 @@ def main(argv=None) -> None:
                   "the factored count, the scene's, hand's and timestep's share spread over a scene's grasps "
                   "(`denoiser.flops`; XLA's count with the layer loop unrolled beside it)"
                   + ("; layer loop unrolled" if args.unroll else "; layer loop as lax.scan")
-                  + (f"; XLA_FLAGS={os.environ['XLA_FLAGS'].strip()}" if os.environ.get("XLA_FLAGS", "").strip() else "")
+                  + (f"; XLA_FLAGS={flags}" if (flags := os.environ.get("XLA_FLAGS", "").strip()) else "")
                   + ".")
 
 

@@ -15,10 +15,11 @@ first version (one query a program) read at 27% of HBM bandwidth on the H100, an
 diagonal variant that took 2 queries' slab in one pair of dots ran 0.71x of it and 5 queries
 overflowed shared memory. The loop at 4 queries x 3 stages made 10M's sampling 1.14x faster than
 XLA's factored order, against 1.11x at one query (docs/BENCHMARKS.md, 2026-12-22). Deeper
-pipelines take more shared memory, so `stages` is cut to what fits (`shared_bytes`). Keys, heads and edge channels are
-padded to powers of two by masked loads (Triton's tensors must be), so callers pass the model's
-own shapes. The edge mean is stored in the edges' dtype (accumulated in float32), as the factored
-order's einsum stores it: a float32 edge mean was a sixth of 0.2B's bytes around the call.
+pipelines take more shared memory, so `stages` is cut to what fits (`shared_bytes`). Keys, heads
+and edge channels are padded to powers of two by masked loads (Triton's tensors must be), so
+callers pass the model's own shapes. The edge mean is stored in the edges' dtype (accumulated in
+float32), as the factored order's einsum stores it: a float32 edge mean was a sixth of 0.2B's
+bytes around the call.
 
 The keys may come in segments, each its own edge array (the scene block's object and
 environment edges come from two MLPs): the softmax spans them all, so the model never copies
@@ -66,10 +67,11 @@ def reference(qe_HxE, bias_KxH, e_KxE, scale: float = 1.0):
 def shared_bytes(K, H: int, E: int, itemsize: int, stages: int, chunk: int | None = None) -> int:
   """The shared memory a program takes at a pipelining depth (K: the keys, or each segment's):
   stages - 1 copies of the loads that feed its dots (the edges once when they are one chunk,
-  else once a pass, and qe) and two float32 (keys x chunk) tiles of dot scratch. Fitted to the H100's overflows of 2026-12-22: it
-  gives the 352,256 bytes Triton asked for at 0.2B's scene block, 2 stages, exactly, and every
-  blocking that ran there fits. An SM has 228 KiB, so a program over half of it runs alone on
-  its SM (10M's scene block takes 128 KiB at one stage): `chunk` is the lever on that."""
+  else once a pass, and qe) and two float32 (keys x chunk) tiles of dot scratch. Fitted to the
+  H100's overflows of 2026-12-22: it gives the 352,256 bytes Triton asked for at 0.2B's scene
+  block, 2 stages, exactly, and every blocking that ran there fits. An SM has 228 KiB, so a
+  program over half of it runs alone on its SM (10M's scene block takes 128 KiB at one stage):
+  `chunk` is the lever on that."""
   Kp = sum(_pow2(k, MIN_DOT) for k in (K if isinstance(K, (tuple, list)) else (K,)))  # per segment
   Hp, C = _pow2(H, MIN_DOT), min(CHUNK if chunk is None else chunk, _pow2(E, MIN_DOT))
   n = -(-E // C)

@@ -136,8 +136,10 @@ def test_kernel_vmaps_over_grasps():
 
 def test_kernel_lowers_to_triton():
   """What the GPU gets: the kernel's Triton IR, lowered here for CUDA (no GPU needed), at 10M's
-  and 0.2B's shapes (one query a program, and a pipelined loop of four) under the grasps' vmap. Interpret mode never sees Triton's lowering."""
-  for (K, H, E), queries, split in [((50, 4, 256), 1, None), ((25, 12, 768), 4, None), ((50, 4, 256), 4, 25)]:
+  and 0.2B's shapes (one query a program, a pipelined loop of four, and the scene block's two
+  key segments) under the grasps' vmap. Interpret mode never sees Triton's lowering."""
+  cases = [((50, 4, 256), 1, None), ((25, 12, 768), 4, None), ((50, 4, 256), 4, 25)]
+  for (K, H, E), queries, split in cases:
     qe, bias, e = batch(25, K, H, E, jnp.bfloat16)
     edges = e if split is None else (e[:, :split], e[:, split:])  # the scene block's two segments
     f = jax.jit(jax.vmap(lambda qe, bias, e: ks.pallas(qe, bias, e, 0.125, queries=queries, stages=2)))
