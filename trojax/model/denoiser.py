@@ -150,8 +150,9 @@ def edge_attention(cfg: DenoiserConfig, q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_E
     ev_GxKxHxd = jnp.einsum("lke,ehd->lkhd", e_GxKxE, wv_ExHxd)
     return jnp.einsum("lkh,lkhd->lhd", a_GxKxH, v_KxHxd[None] + ev_GxKxHxd)
   starts = [0, *itertools.accumulate(x.shape[1] for x in segs)]
-  ebar_GxHxE = sum(jnp.einsum("lkh,lke->lhe", a_GxKxH[:, lo:hi], x)
-                   for lo, hi, x in zip(starts, starts[1:], segs))
+  # summed in float32 and rounded once, as one contraction over all keys would be
+  ebar_GxHxE = sum(jnp.einsum("lkh,lke->lhe", a_GxKxH[:, lo:hi], x, preferred_element_type=f32)
+                   for lo, hi, x in zip(starts, starts[1:], segs)).astype(dt)
   return (jnp.einsum("lkh,khd->lhd", a_GxKxH, v_KxHxd) +
           jnp.einsum("lhe,ehd->lhd", ebar_GxHxE, wv_ExHxd))
 
