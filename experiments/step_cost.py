@@ -41,7 +41,7 @@ from trojax.sim.build import SimOptions  # noqa: E402
 from trojax.sim.check import reference_step_timers  # noqa: E402
 
 # mjTIMER_ stages as columns (POS_COLLISION holds COL_BROAD and COL_NARROW); what the columns leave
-# (the constraint projection, sensors, and what no timer covers) was 7-8% of a step here.
+# (the constraint projection, sensors, and what no timer covers) was 7-9% of a step here.
 STAGES = ("POS_COLLISION", "COL_BROAD", "COL_NARROW", "POS_MAKE", "CONSTRAINT",
           ("POS_KINEMATICS", "POS_INERTIA"), ("VELOCITY", "ACTUATION", "ADVANCE"))
 
