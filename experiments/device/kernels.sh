@@ -5,8 +5,9 @@
 # (4 x 3 x 256) and at bench_kernels' fastest for that preset, in one process, 256 grasps a scene.
 # The chunk is the lever not yet measured: at 256 channels a program of 10M's scene block takes
 # about 128 KiB of shared memory (kernels.edge_softmax.shared_bytes), so it runs alone on its SM.
-# Expect about 100 s for the kernels and 100-200 s a preset for sampling on an H100 (2026-12-22;
-# bench_sample prints its rows as lists starting with "[": keep them in what is shown).
+# Expect about 100 s for the kernels and 100-200 s a preset for sampling on an H100 (2026-12-22).
+# Both benchmarks print each row as a list starting with "[" before their tables: the logs under
+# $OUT keep those rows when a limit cuts a run before its table (the console tail leaves them out).
 . experiments/device/env.sh
 nvidia-smi -L; date
 timeout -k 30 -s INT ${KERNELS_S:-150} python3 experiments/bench_kernels.py --queries ${QUERIES:-1 4} \
