@@ -8,15 +8,15 @@ a step (docs/BENCHMARKS.md, 2026-12-22). That marginal cost caps it near 3,600 g
 batch, so issue 4's 10,000 needs the per-world work itself cut. This asks C MuJoCo (float64, one
 core, its stage timers) which stage that work is: collision (broad and narrow phase), making
 the constraints, the solver, or the smooth dynamics (kinematics, inertia and its factorisation,
-velocity terms, actuation, integration). It then
-checks whether the object's collision hull, capped at fewer vertices, leaves the protocol's
-outcomes alone. Narrow-phase cost grows with the hull's
-vertices, since every support query scans or climbs them.
+velocity terms, actuation, integration). It then checks whether the object's collision hull,
+capped at fewer vertices, leaves the protocol's outcomes alone: narrow-phase cost grows with the
+hull's vertices, since every support query scans or climbs them.
 
 Grasps and scene as bench_sim's (approach grasps from above, the object on a table, elliptic
 cones, Newton 10/10, 5 ms). The rows with fewer vertices change only the collision hull
 (hull_vertices' farthest-point subset); mesh, mass, inertia, resting pose and grasps stay.
-The first row is the object as bench_sim builds it. "agree" compares each grasp's success with that row's.
+The first row is the object as bench_sim builds it; "agree" compares each grasp's success with
+that row's.
 C MuJoCo's split is the CPU's, not the GPU's: it says which stage holds the per-world work, not
 what MuJoCo Warp's kernels cost.
 """

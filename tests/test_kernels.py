@@ -143,8 +143,7 @@ def test_kernel_lowers_to_triton():
     qe, bias, e = batch(25, K, H, E, jnp.bfloat16)
     edges = e if split is None else (e[:, :split], e[:, split:])  # the scene block's two segments
     f = jax.jit(jax.vmap(lambda qe, bias, e: ks.pallas(qe, bias, e, 0.125, queries=queries, stages=2)))
-    args = (jnp.stack([x, x]) for x in (qe, bias, edges)) if split is None else \
-        (jnp.stack([qe, qe]), jnp.stack([bias, bias]), tuple(jnp.stack([x, x]) for x in edges))
+    args = jax.tree.map(lambda x: jnp.stack([x, x]), (qe, bias, edges))  # two grasps
     text = f.trace(*args).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("xla.gpu.triton") == 1 and 'name = "edge_softmax"' in text
 
