@@ -48,6 +48,7 @@ from trojax.hand.model import HandModel, joint_values
 from trojax.scene.scene import Scene
 from trojax.sim.build import PROTOCOLS, Sim, SimOptions, build_sim
 from trojax.sim.closing import closing_signs, protocol_targets
+from trojax.sim.devices import check_devices, device_key, padded, put_split, replicate, sharding, split
 
 REASONS = ("success", "penetration_env", "penetration_object", "displaced", "not_lifted",
            "moved_in_hand", "unstable")
@@ -107,33 +108,40 @@ def float32():
 
 def check_grasps(hand, scene: Scene, T_world_root, q, *, protocol: str = "force",
                  batch_size: int | None = None, signs=None, options: SimOptions | None = None,
-                 description=None) -> GraspReport:
+                 description=None, devices=None) -> GraspReport:
   """Simulate G grasps: T_world_root (G,4,4) wrist poses, q (G,J) joints -> GraspReport (G,).
 
   hand: a HandModel (library, procedural or with `description`) or a name for trojax.load_hand.
   batch_size: grasps per compiled call (the last chunk is padded); one compile per size.
   signs: (J,) closing directions overriding trojax.sim.closing.closing_signs(hand).
+  devices: None (the default device), n (the first n of jax.devices()) or a sequence of jax
+    devices: each call's batch split evenly over them (trojax.sim.devices), batch_size rounded
+    up to a multiple of their number.
   """
+  devs = check_devices(devices)
   hand, T, qs, signs = _inputs(hand, scene, T_world_root, q, protocol, signs)
-  runner = _runner(hand, description, scene, protocol, options or SimOptions(), signs)
+  runner = _runner(hand, description, scene, protocol, options or SimOptions(), signs, devs)
   G = T.shape[0]
-  chunk = _batch(batch_size, G)
+  chunk = padded(_batch(batch_size, G), devs)
   pos, quat = T[:, :3, 3], _mat_to_quat(T[:, :3, :3])
   outs = []
   for s in range(0, G, chunk):
     idx = np.minimum(np.arange(s, s + chunk), G - 1)  # pad with the last grasp
     outs.append(runner(pos[idx], quat[idx], qs[idx]))
-  report = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x)[:G], *outs)
-  return report
+  if len(outs) == 1 and chunk == G:
+    return outs[0]  # as the devices left it (split over them, with several)
+  return jax.tree_util.tree_map(lambda *x: jnp.concatenate(x)[:G], *outs)
 
 
 def compile_check(hand, scene: Scene, batch_size: int, *, protocol: str = "force", signs=None,
-                  options: SimOptions | None = None, description=None) -> None:
+                  options: SimOptions | None = None, description=None, devices=None) -> None:
   """Compile, without running, the program `check_grasps` would run for these arguments and
   `batch_size` grasps per call, so that a later call starts at once: MJX's compile takes
   minutes on a CPU, and the training loop's evaluator does it here in a thread while it trains."""
+  devs = check_devices(devices)
   hand, signs = _setup(hand, scene, protocol, signs)
-  _runner(hand, description, scene, protocol, options or SimOptions(), signs).compile(_batch(batch_size, 1))
+  runner = _runner(hand, description, scene, protocol, options or SimOptions(), signs, devs)
+  runner.compile(padded(_batch(batch_size, 1), devs))
 
 
 def _batch(batch_size, G: int) -> int:
@@ -387,43 +395,48 @@ _RUNNERS: collections.OrderedDict = collections.OrderedDict()
 _MAX_RUNNERS = 8
 
 
-def _runner(hand, description, scene, protocol, opt, signs):
-  """The jitted batch function for this (hand, scene, protocol, options, signs), cached; the
-  cache holds the hand and scene so their ids stay theirs."""
-  key = (id(hand), id(description), id(scene), protocol, opt, tuple(int(s) for s in signs))
+def _runner(hand, description, scene, protocol, opt, signs, devices=None):
+  """The jitted batch function for this (hand, scene, protocol, options, signs, devices),
+  cached; the cache holds the hand and scene so their ids stay theirs."""
+  key = (id(hand), id(description), id(scene), protocol, opt, tuple(int(s) for s in signs),
+         device_key(devices))
   if key not in _RUNNERS:
     sim = build_sim(hand, _description(hand, description), scene, protocol, opt)
-    _RUNNERS[key] = (hand, description, scene, make_runner(sim, signs))
+    _RUNNERS[key] = (hand, description, scene, make_runner(sim, signs, devices))
     while len(_RUNNERS) > _MAX_RUNNERS:
       _RUNNERS.popitem(last=False)
   _RUNNERS.move_to_end(key)
   return _RUNNERS[key][3]
 
 
-def make_runner(sim: Sim, signs) -> "_Runner":
-  """(pos (B,3), quat (B,4), q (B,J)) -> GraspReport (B,), jitted and run in float32."""
+def make_runner(sim: Sim, signs, devices: tuple | None = None) -> "_Runner":
+  """(pos (B,3), quat (B,4), q (B,J)) -> GraspReport (B,), jitted and run in float32; over
+  several devices (a tuple from trojax.sim.devices.check_devices) B/n grasps on each."""
   if sim.options.impl == "warp":
     from trojax.sim.check_warp import warp_runner
-    return warp_runner(sim, signs)
+    return warp_runner(sim, signs, devices)
   from trojax.sim.mjx_import import mjx
 
   with float32():
     mx = mjx.put_model(sim.model)
     d0 = mjx.make_data(mx)
   one = _one_grasp(sim, np.asarray(signs))
-  return _Runner(jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0))), mx, d0, len(sim.hand.lower))
+  batched = split(jax.vmap(one, in_axes=(None, None, 0, 0, 0)), devices, (False, False, True, True, True))
+  return _Runner(batched, replicate(mx, devices), replicate(d0, devices), len(sim.hand.lower), devices)
 
 
 class _Runner:
   """The batched check of one model, and its programs compiled ahead of time, per batch size."""
 
-  def __init__(self, batched, mx, d0, num_joints: int):
+  def __init__(self, batched, mx, d0, num_joints: int, devices: tuple | None = None):
     self.batched, self.mx, self.d0, self.num_joints = batched, mx, d0, num_joints
+    self.devices = devices
     self.compiled: dict[int, object] = {}
 
   def compile(self, batch: int) -> None:
     if batch not in self.compiled:
-      f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)
+      at = sharding(self.devices, split=True)
+      f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32, sharding=at)
       with float32():
         self.compiled[batch] = self.batched.lower(self.mx, self.d0, f32(batch, 3), f32(batch, 4),
                                                   f32(batch, self.num_joints)).compile()
@@ -431,8 +444,8 @@ class _Runner:
   def __call__(self, pos, quat, q):
     run = self.compiled.get(len(pos), self.batched)
     with float32():
-      return run(self.mx, self.d0, jnp.asarray(pos, jnp.float32), jnp.asarray(quat, jnp.float32),
-                 jnp.asarray(q, jnp.float32))
+      args = [jnp.asarray(a, jnp.float32) for a in (pos, quat, q)]
+      return run(self.mx, self.d0, *put_split(args, self.devices))
 
 
 def _contact(d):
