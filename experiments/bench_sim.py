@@ -21,6 +21,8 @@ env-steps/s counts the protocol's steps a grasp either way, not the steps simula
 Offline machines: hands and the object come from the trojax cache (set TROJAX_CACHE to a copy);
 an object that is not cached falls back to a procedural hull (said in the table), a hand that is
 not cached is skipped. On the CPU only small batches are practical (`--batches 4 16`).
+`--devices N` splits each call's batch over the first N devices (check_grasps(devices=N); a
+batch is rounded up to a multiple of N); the count is in every row.
 """
 
 from __future__ import annotations
@@ -97,13 +99,15 @@ def grasps(hand, desc, scene, batch: int, distinct: int, *, seed: int = 0, stand
   return T[idx], q[idx]
 
 
-def bench_one(hand, desc, scene, protocol: str, batch: int, distinct: int, repeats: int, opt):
-  """(median s per call, compile s, success rate, reasons) for one batch of `batch` grasps."""
+def bench_one(hand, desc, scene, protocol: str, batch: int, distinct: int, repeats: int, opt,
+              devices: int = 1):
+  """(median s per call, compile s, success rate, reasons) for one batch of `batch` grasps, split
+  over the first `devices` devices (1: the default device, as check_grasps without devices)."""
   T, q = grasps(hand, desc, scene, batch, distinct)
 
   def run():
     rep = check_mod.check_grasps(hand, scene, T, q, protocol=protocol, batch_size=batch,
-                                 options=opt, description=desc)
+                                 options=opt, description=desc, devices=None if devices == 1 else devices)
     jax.block_until_ready(rep.success)
     return rep
 
@@ -157,8 +161,13 @@ def main(argv=None) -> None:
                       "default: MJX's)")
   p.add_argument("--early-exit", action="store_true",
                  help="warp rows: each also with SimOptions.early_exit (failed grasps dropped between pulls)")
+  p.add_argument("--devices", type=int, default=1,
+                 help="devices each call's batch is split over (check_grasps(devices=N)); batches "
+                      "should be multiples of N")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
+  if any(b % args.devices for b in args.batches):
+    p.error(f"--batches: each must be a multiple of --devices {args.devices} (grasps/s counts the batch as given)")
   opt = SimOptions(max_contact_points=args.max_contact_points, max_geom_pairs=args.max_geom_pairs,
                    object_hull_vertices=args.object_hull_vertices, cone=args.cone,
                    iterations=args.iterations, ls_iterations=args.ls_iterations,
@@ -176,20 +185,20 @@ def main(argv=None) -> None:
           for cap, graph, early in (warp_rows if impl == "warp" else [(None, None, False)]):
             o = dataclasses.replace(opt, impl=impl, warp_contacts=cap, warp_graph=graph, early_exit=early)
             sec, compile_s, rate, summary = bench_one(hand, desc, scene, protocol, b, args.distinct,
-                                                      args.repeats, o)
+                                                      args.repeats, o, args.devices)
             label = ", ".join([impl] + ([f"{cap} contacts a world"] if cap else []) +
                               ([f"graph {graph}"] if graph else []) + (["early exit"] if early else []))
-            rows.append([name, label, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
+            rows.append([name, label, args.devices, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
             print(rows[-1], summary, flush=True)
       for n in args.c_workers:
         b = max(args.batches)
         sec, rate = bench_c(hand, desc, scene, protocol, b, args.distinct, n, opt)
-        rows.append([name, f"C MuJoCo, {n} processes", protocol, b, b / sec,
+        rows.append([name, f"C MuJoCo, {n} processes", "-", protocol, b, b / sec,
                      b * STEPS[protocol] / sec, sec, 0.0, rate])
         print(rows[-1], flush=True)
   import mujoco
 
-  text = benchlib.table(["hand", "implementation", "protocol", "grasps", "grasps/s", "env-steps/s", "s per call",
+  text = benchlib.table(["hand", "implementation", "devices", "protocol", "grasps", "grasps/s", "env-steps/s", "s per call",
                          "compile s", "success (hand-made)"], rows)
   knobs = "".join(f", {k} {getattr(opt, k)}" for k in ("max_contact_points", "max_geom_pairs",
                                                        "object_hull_vertices") if getattr(opt, k) is not None)

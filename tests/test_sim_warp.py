@@ -158,3 +158,56 @@ def _quat_mat(q) -> np.ndarray:
   R = np.zeros(9)
   mujoco.mju_quat2Mat(R, np.asarray(q, np.float64))
   return R.reshape(3, 3)
+
+
+# A child with two forced CPU devices (XLA_FLAGS must be set before jax is imported) runs the
+# early-exit check split over both: its two kinds of program (closed and pulled once; pulled
+# once more) each run MuJoCo Warp's FFI steps inside shard_map against a Data sized for one
+# device's share. The whole-protocol program splits the same way (checked by hand: the same
+# reports as one device) but is left out here to keep the child to one minute.
+def test_early_exit_over_two_devices_gives_the_one_device_outcomes(setup, warp, tmp_path):
+  import subprocess
+  import sys
+
+  from test_train import subprocess_env
+
+  child = f"""
+import sys
+import jax
+import numpy as np
+sys.path.insert(0, {str(__import__("pathlib").Path(__file__).parent)!r})
+from simref import box_grasp
+from trojax.scene import Scene
+from trojax.sim import check_grasps
+from trojax.sim.build import SimOptions
+from trojax.sim.check import _RUNNERS
+
+assert len(jax.devices()) == 2, jax.devices()
+g = box_grasp({HAND!r})
+grasps = np.load(sys.argv[1])
+single = Scene.single(g["mesh"], g["T_obj"])
+r = check_grasps(g["hand"], single, grasps["T"], grasps["q"], protocol="force", batch_size={B},
+                 options=SimOptions(impl="warp", early_exit=True), devices=2)
+runner = next(iter(_RUNNERS.values()))[3]
+data = runner.data[{B}]
+np.savez(sys.argv[2], sizes=sorted(runner.data), naconmax=int(data._impl.naconmax),
+         data_devices=len(data.qpos.sharding.device_set),
+         **{{f: np.asarray(getattr(r, f)) for f in ("success", "reason", "contacts", "displacement",
+                                                   "penetration_object")}})
+"""
+  np.savez(tmp_path / "grasps.npz", T=setup["T"], q=setup["q"])
+  env = subprocess_env(XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  res = subprocess.run([sys.executable, "-c", child, str(tmp_path / "grasps.npz"), str(tmp_path / "out.npz")],
+                       env=env, capture_output=True, text=True, timeout=600)
+  assert res.returncode == 0, res.stderr[-3000:]
+  out = np.load(tmp_path / "out.npz")
+  per_world = int(build_sim(setup["hand"], setup["desc"], setup["single"], "force").model.npair) * CONTACTS_PER_PAIR
+  # B grasps, then the one held grasp alone: padded to 2, one world a device.
+  assert list(out["sizes"]) == [1 * 2, B] and int(out["data_devices"]) == 2
+  assert int(out["naconmax"]) == B // 2 * per_world  # Data for one device's share, not the batch
+  for f in ("success", "reason", "contacts"):
+    np.testing.assert_array_equal(out[f], np.asarray(getattr(warp, f)), err_msg=f)
+  np.testing.assert_allclose(out["penetration_object"], np.asarray(warp.penetration_object), atol=1e-7)
+  ok = np.asarray(warp.success)
+  np.testing.assert_allclose(out["displacement"][ok], np.asarray(warp.displacement)[ok], atol=1e-6)
+  assert np.all(out["displacement"][~ok] > MAX_DISPLACEMENT)

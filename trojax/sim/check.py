@@ -7,6 +7,11 @@ float32, and mixing precisions breaks the scan carry), and implicit rank promoti
 own code relies on it). `reference_check` runs the same protocol in C MuJoCo, float64.
 `SimOptions(impl="warp")` runs the force protocol's steps on MJX's warp implementation (MuJoCo
 Warp) instead, each grasp moving the object rather than the hand (trojax.sim.check_warp).
+`devices=N` (or a sequence of jax devices) splits each compiled call's batch evenly over several
+devices of one host, which run at once: `jax.shard_map` over a 1-D mesh around the vmapped
+single-grasp function, model and data replicated, grasps and report split (trojax.sim.devices);
+each device set compiles its own programs. A report of one call (G a multiple of the device
+count, one chunk) is returned as the devices left it, split over them.
 
 Protocols (REFERENCE.md §5, issue 4):
 * "force" (D(R,O)/T(R,O)'s Isaac check): gravity off, hand base fixed, the object alone (the

@@ -43,6 +43,13 @@ reads DISPLACED rather than UNSTABLE. In C MuJoCo most failing grasps have faile
 the first pull, and 41-78% of the world-steps remain (experiments/early_exit.py, 2026-12-22). The
 speed-up on a GPU is not measured yet.
 
+Several devices (`check_grasps(..., devices=N)`, trojax.sim.devices): each program (the whole
+protocol, and early exit's closed-and-pulled-once and pulled-once-more) runs inside shard_map,
+B/n worlds a device, each device stepping its own replicated copy of a Data sized for its share
+(`_data`: contacts for B/n worlds). Early exit gathers the survivors on the host between pulls as
+on one device, and pads their batch up to a multiple of the device count. On 2 forced CPU devices
+both paths give the one-device reports (tests/test_sim_warp.py; the whole protocol by hand).
+
 The warp package (warp-lang, the `warp` extra) compiles its kernels on first use, for the GPU
 or, through LLVM, for the CPU (cached in ~/.cache/warp).
 """
@@ -61,6 +68,7 @@ from trojax.sim.check import (_DIRECTIONS, CLOSE_S, FORCE_PER_KG, FORCE_S, MAX_D
                               _mat_to_quat, _pair_depths, _qpos, _touching_geoms, capped_step, float32,
                               force_report)
 from trojax.sim.closing import protocol_targets
+from trojax.sim.devices import count, padded, put_split, replicate, sharding, split
 
 CONTACTS_PER_PAIR = 4  # contact points MuJoCo Warp may report for one convex pair (multi-contact)
 # What a step reads of the one before (the rest of Data it recomputes): a grasp's state between pulls.
@@ -80,8 +88,9 @@ class Pulled(typing.NamedTuple):
   contacts: jax.Array
 
 
-def warp_runner(sim: Sim, signs) -> "WarpRunner":
-  """(pos (B,3), quat (B,4), q (B,J)) -> GraspReport (B,), as check.make_runner's, on MuJoCo Warp."""
+def warp_runner(sim: Sim, signs, devices: tuple | None = None) -> "WarpRunner":
+  """(pos (B,3), quat (B,4), q (B,J)) -> GraspReport (B,), as check.make_runner's, on MuJoCo Warp;
+  over several devices (trojax.sim.devices) B/n worlds on each."""
   from trojax.sim.mjx_import import mjx
 
   if sim.protocol != "force":
@@ -95,8 +104,12 @@ def warp_runner(sim: Sim, signs) -> "WarpRunner":
     dj = mjx.make_data(mj)
     mw = _quiet_iteration_caps(mjx.put_model(sim.model, impl="warp", **kw))
   whole, first, more = _one_grasp(sim, np.asarray(signs), mj)
-  batched = lambda f, axes=(None, None, None, 0, 0, 0, 0): jax.jit(jax.vmap(f, in_axes=axes))
-  return WarpRunner(sim, batched(whole), mw, dj, batched(first), batched(more, (None, None, 0, None)))
+  grasp_args = (None, None, None, 0, 0, 0, 0)  # (mw, dw, dj) shared, the grasps batched
+
+  def batched(f, axes=grasp_args):
+    return split(jax.vmap(f, in_axes=axes), devices, tuple(a == 0 for a in axes))
+  return WarpRunner(sim, batched(whole), replicate(mw, devices), replicate(dj, devices), batched(first),
+                    batched(more, (None, None, 0, None)), devices)
 
 
 def _quiet_iteration_caps(mw):
@@ -124,29 +137,34 @@ def _import_warp():
 class WarpRunner:
   """The batched warp check of one model; one Data (and program) per batch size."""
 
-  def __init__(self, sim: Sim, batched, mw, dj, first=None, more=None):
+  def __init__(self, sim: Sim, batched, mw, dj, first=None, more=None, devices: tuple | None = None):
     self.sim, self.batched, self.mw, self.dj = sim, batched, mw, dj
     self.first, self.more = first, more  # SimOptions.early_exit's programs
+    self.devices = devices
     self.data: dict[int, object] = {}
     self.compiled: dict[int, object] = {}
 
   def _data(self, batch: int):
-    """Warp Data sized for `batch` worlds: contacts for every pair of every world (or
+    """Warp Data for a call of `batch` worlds, sized for one device's share of them (each device
+    runs B/n worlds against its copy): contacts for every pair of every world (or
     SimOptions.warp_contacts a world), and rows for all of them (pyramidal cones need
     2 (condim - 1) = 4 per contact), the equalities and limits."""
     from trojax.sim.mjx_import import mjx
 
     if batch not in self.data:
+      worlds = batch // count(self.devices)
       m = self.sim.model
       per_world = self.sim.options.warp_contacts or max(1, int(m.npair)) * CONTACTS_PER_PAIR
       njmax = 4 * per_world + 6 * int(m.neq) + int(m.njnt)
       with float32():
-        self.data[batch] = mjx.make_data(m, impl="warp", naconmax=batch * per_world, njmax=njmax)
+        dw = mjx.make_data(m, impl="warp", naconmax=worlds * per_world, njmax=njmax)
+      self.data[batch] = replicate(dw, self.devices)
     return self.data[batch]
 
   def compile(self, batch: int) -> None:
     if batch not in self.compiled:
-      f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)
+      at = sharding(self.devices, split=True)
+      f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32, sharding=at)
       J = self.sim.hand.num_joints
       with float32():
         self.compiled[batch] = self.batched.lower(
@@ -157,14 +175,16 @@ class WarpRunner:
     obj_pos, obj_quat, R_root_world = object_in_root(self.sim, np.asarray(pos), np.asarray(quat))
     run = self.compiled.get(len(pos), self.batched)
     with float32():
-      args = [jnp.asarray(a, jnp.float32) for a in (obj_pos, obj_quat, R_root_world, q)]
+      args = put_split([jnp.asarray(a, jnp.float32) for a in (obj_pos, obj_quat, R_root_world, q)],
+                       self.devices)
       if self.sim.options.early_exit:
         return self._pull_by_pull(args)
       return run(self.mw, self._data(len(pos)), self.dj, *args)
 
   def _pull_by_pull(self, args) -> GraspReport:
     """Close and pull once, then pull again only the grasps still within MAX_DISPLACEMENT,
-    gathered into the smallest power-of-two batch that holds them (padded with copies)."""
+    gathered into the smallest power-of-two batch that holds them (padded with copies; over
+    several devices, rounded up to a multiple of their number)."""
     B = len(args[0])
     at = jax.device_get(self.first(self.mw, self._data(B), self.dj, *args))  # Pulled of (B,...) arrays
     pulls = _DIRECTIONS * FORCE_PER_KG * self.sim.object_mass
@@ -172,10 +192,10 @@ class WarpRunner:
       alive = np.flatnonzero(at.travel <= MAX_DISPLACEMENT)  # NaN is past it too
       if alive.size == 0:
         break
-      n = 1 << (alive.size - 1).bit_length()
+      n = padded(1 << (alive.size - 1).bit_length(), self.devices)
       idx = np.concatenate([alive, np.full(n - alive.size, alive[-1])])
-      out = jax.device_get(self.more(self.mw, self._data(n), jax.tree.map(lambda x: x[idx], at),
-                                     jnp.asarray(f_world, jnp.float32)))
+      carried = put_split(jax.tree.map(lambda x: x[idx], at), self.devices)
+      out = jax.device_get(self.more(self.mw, self._data(n), carried, jnp.asarray(f_world, jnp.float32)))
       at = jax.tree.map(lambda x, y: _put(x, alive, y[:alive.size]), at, out)
     qpos = at.state[STATE.index("qpos")]
     return jax.vmap(force_report)(*map(jnp.asarray, (qpos, at.travel, at.pen_obj, at.pen_env, at.contacts)))
