@@ -421,7 +421,7 @@ def test_mimic_joints_keep_up_with_their_sources_while_closing(name):
 
 # A child with two forced CPU devices (XLA_FLAGS must be set before jax is imported) checks the
 # module's grasps split over both and writes the reports; compared here with `force`, one device.
-# Batches of 3, 4 and 4+1 grasps all run its one program (2 grasps a device).
+# Batches of 3, 4 and 4+1 grasps all run its one program (2 grasps a device), compiled ahead.
 TWO_DEVICES = """
 import sys
 import jax
@@ -429,9 +429,11 @@ import numpy as np
 import trojax
 from trojax.hand.library import load_description
 from trojax.scene import Scene
-from trojax.sim import check_grasps
+from trojax.sim import check_grasps, compile_check
 from trojax.sim.check import _RUNNERS
 from trojax.sim.grasps import procedural_box_grasp
+sys.path.insert(0, {tests!r})
+from compiles import compile_events, compile_seconds
 
 assert len(jax.devices()) == 2, jax.devices()
 hand, desc = trojax.load_hand({hand!r}), load_description({hand!r})[0]
@@ -440,11 +442,14 @@ single = Scene.single(mesh, T_obj)
 grasps = np.load(sys.argv[1])
 T, q = grasps["T"], grasps["q"]
 check = lambda T, q, **kw: check_grasps(hand, single, T, q, protocol="force", **kw)
-four = check(T, q, batch_size=4, devices=2)
+compile_check(hand, single, 3, protocol="force", devices=2)  # 3 grasps a call: 4 over 2 devices
+with compile_events() as events:
+  four = check(T, q, batch_size=4, devices=2)
 odd = check(T[:3], q[:3], devices=2)  # default batch: 4 (3 rounded up), padded with grasp 2
 five = check(np.concatenate([T, T[:1]]), np.concatenate([q, q[:1]]), batch_size=3,
              devices=jax.devices()[:2])  # 3 rounded up to 4 a call; the same devices as 2
-out = dict(programs=len(_RUNNERS), four_devices=len(four.reason.sharding.device_set),
+out = dict(programs=len(_RUNNERS), compile_s=compile_seconds(events),
+           four_devices=len(four.reason.sharding.device_set),
            shard_rows=[s.data.shape[0] for s in four.reason.addressable_shards])
 for name, r in (("four", four), ("odd", odd), ("five", five)):
   for f in ("success", "displacement", "penetration_object", "penetration_env", "contacts", "reason"):
@@ -456,20 +461,24 @@ np.savez(sys.argv[2], **out)
 def test_two_devices_give_the_one_device_reports(setup, force, tmp_path):
   import subprocess
   import sys
+  from pathlib import Path
 
   from test_train import subprocess_env
 
   np.savez(tmp_path / "grasps.npz", T=setup["T"], q=setup["q"])
   env = subprocess_env(XLA_FLAGS="--xla_force_host_platform_device_count=2")
-  res = subprocess.run([sys.executable, "-c", TWO_DEVICES.format(hand=HAND), str(tmp_path / "grasps.npz"),
-                        str(tmp_path / "out.npz")], env=env, capture_output=True, text=True, timeout=600)
+  child = TWO_DEVICES.format(hand=HAND, tests=str(Path(__file__).parent))
+  res = subprocess.run([sys.executable, "-c", child, str(tmp_path / "grasps.npz"), str(tmp_path / "out.npz")],
+                       env=env, capture_output=True, text=True, timeout=600)
   assert res.returncode == 0, res.stderr[-3000:]
   out = np.load(tmp_path / "out.npz")
   assert int(out["programs"]) == 1  # devices=2 and jax.devices()[:2] share one runner
+  assert float(out["compile_s"]) < 0.5  # the program compile_check made ahead ran
   assert int(out["four_devices"]) == 2 and list(out["shard_rows"]) == [2, 2]  # split, not gathered
   for name, rows in (("four", [0, 1, 2, 3]), ("odd", [0, 1, 2]), ("five", [0, 1, 2, 3, 0])):
     for f in ("success", "reason", "contacts"):
-      np.testing.assert_array_equal(out[f"{name}.{f}"], np.asarray(getattr(force, f))[rows], err_msg=f"{name}.{f}")
+      np.testing.assert_array_equal(out[f"{name}.{f}"], np.asarray(getattr(force, f))[rows],
+                                    err_msg=f"{name}.{f}")
     for f in ("displacement", "penetration_object", "penetration_env"):
       np.testing.assert_allclose(out[f"{name}.{f}"], np.asarray(getattr(force, f))[rows], atol=1e-6,
                                  err_msg=f"{name}.{f}")
