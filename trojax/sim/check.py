@@ -440,7 +440,7 @@ class _Runner:
 
   def compile(self, batch: int) -> None:
     if batch not in self.compiled:
-      at = sharding(self.devices, split=True)
+      at = sharding(self.devices, batched=True)
       f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32, sharding=at)
       with float32():
         self.compiled[batch] = self.batched.lower(self.mx, self.d0, f32(batch, 3), f32(batch, 4),

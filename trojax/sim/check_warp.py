@@ -163,7 +163,7 @@ class WarpRunner:
 
   def compile(self, batch: int) -> None:
     if batch not in self.compiled:
-      at = sharding(self.devices, split=True)
+      at = sharding(self.devices, batched=True)
       f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32, sharding=at)
       J = self.sim.hand.num_joints
       with float32():

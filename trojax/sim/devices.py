@@ -91,8 +91,8 @@ def put_split(tree, devices: tuple | None):
   return jax.device_put(tree, NamedSharding(make_mesh(devices), P(AXIS)))
 
 
-def sharding(devices: tuple | None, split: bool):
+def sharding(devices: tuple | None, batched: bool):
   """The sharding an AOT-compiled program's argument is given (None: the default device)."""
   if devices is None:
     return None
-  return NamedSharding(make_mesh(devices), P(AXIS) if split else P())
+  return NamedSharding(make_mesh(devices), P(AXIS) if batched else P())
