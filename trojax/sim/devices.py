@@ -15,8 +15,9 @@ from collections.abc import Sequence
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, PartitionSpec as P
 
+from trojax import mesh as mesh_lib
 from trojax.errors import TrojaxError
 
 AXIS = "grasps"
@@ -63,7 +64,7 @@ def padded(chunk: int, devices: tuple | None) -> int:
 
 
 def make_mesh(devices: tuple) -> Mesh:
-  return Mesh(np.asarray(devices, dtype=object), (AXIS,))
+  return mesh_lib.make_mesh(devices, AXIS)
 
 
 def split(f, devices: tuple | None, split_args: tuple[bool, ...]):
@@ -81,18 +82,19 @@ def replicate(tree, devices: tuple | None):
   """tree on every device of the mesh (a model, initial data); unchanged without devices."""
   if devices is None:
     return tree
-  return jax.device_put(tree, NamedSharding(make_mesh(devices), P()))
+  return jax.device_put(tree, mesh_lib.replicated(make_mesh(devices)))
 
 
 def put_split(tree, devices: tuple | None):
   """(B, ...) arrays split along B over the mesh (B a multiple of the device count)."""
   if devices is None:
     return tree
-  return jax.device_put(tree, NamedSharding(make_mesh(devices), P(AXIS)))
+  return jax.device_put(tree, mesh_lib.leading_split(make_mesh(devices)))
 
 
 def sharding(devices: tuple | None, batched: bool):
   """The sharding an AOT-compiled program's argument is given (None: the default device)."""
   if devices is None:
     return None
-  return NamedSharding(make_mesh(devices), P(AXIS) if batched else P())
+  mesh = make_mesh(devices)
+  return mesh_lib.leading_split(mesh) if batched else mesh_lib.replicated(mesh)

@@ -14,7 +14,9 @@ import os
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh
+
+from trojax import mesh as mesh_lib
 
 AXIS = "batch"
 
@@ -42,15 +44,11 @@ def initialize_distributed() -> bool:
 
 def make_mesh(devices=None) -> Mesh:
   """A 1-D mesh over `devices` (default: all devices of all processes)."""
-  return Mesh(np.asarray(jax.devices() if devices is None else list(devices)), (AXIS,))
+  return mesh_lib.make_mesh(jax.devices() if devices is None else devices, AXIS)
 
 
-def replicated(mesh: Mesh) -> NamedSharding:
-  return NamedSharding(mesh, P())
-
-
-def batch_sharding(mesh: Mesh) -> NamedSharding:
-  return NamedSharding(mesh, P(AXIS))
+replicated = mesh_lib.replicated
+batch_sharding = mesh_lib.leading_split
 
 
 def local_devices(mesh: Mesh) -> int:
