@@ -151,9 +151,11 @@ def main(argv=None) -> None:
                       100 * per_fwd * args.forward_batch / fwd_s / PEAK])
       print(forward[-1], flush=True)
       for B in args.batches:
-        d_s, d_first = timed(lambda i: denoise(params, s, hand, num_grasps=B, key=jax.random.key(i))[0],
+        d_s, d_first = timed(lambda i: denoise(params, s, hand, num_grasps=B, key=jax.random.key(i),
+                                             edge_attention=order)[0],
                              args.repeats)
-        f_s, f_first = timed(lambda i: trojax.sample(params, s, hand, num_grasps=B, key=jax.random.key(i)),
+        f_s, f_first = timed(lambda i: trojax.sample(params, s, hand, num_grasps=B, key=jax.random.key(i),
+                                                   edge_attention=order),
                              args.repeats)
         per_graph = model_flops(cfg.denoiser, B)
         achieved = per_graph * steps * B / d_s
@@ -161,9 +163,10 @@ def main(argv=None) -> None:
                      achieved / 1e12, 100 * achieved / PEAK])
         print(rows[-1], flush=True)
       R = trojax.se3.exp_so3(jnp.asarray([0.0, np.pi / 2, 0.0], jnp.float32))
-      lat, _ = timed(lambda i: trojax.sample(params, s, hand, num_grasps=16, key=jax.random.key(i)), args.repeats)
+      lat, _ = timed(lambda i: trojax.sample(params, s, hand, num_grasps=16, key=jax.random.key(i),
+                                             edge_attention=order), args.repeats)
       clat, _ = timed(lambda i: trojax.sample(params, s, hand, num_grasps=16, key=jax.random.key(i),
-                                              condition=R), args.repeats)
+                                              condition=R, edge_attention=order), args.repeats)
       latency.append([name, mode, lat * 1e3, clat * 1e3])
       print(latency[-1], flush=True)
   text = "\n\n".join([

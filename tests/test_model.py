@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 
 import jax
 import jax.numpy as jnp
@@ -339,6 +340,27 @@ def test_sample_end_to_end(tiny, hand):
   R = trojax.se3.exp_so3(jnp.asarray([0.0, np.pi / 2, 0.0]))
   c = trojax.sample(tiny, s, hand, num_grasps=2, key=jax.random.key(1), condition=R)
   assert c.q.shape == (2, J) and np.all(np.isfinite(c.T_world_link))
+
+
+def test_sample_evaluation_order(tiny, hand, monkeypatch):
+  """`edge_attention` changes how the denoiser is evaluated, not what it computes: on a GPU the
+  default is "fused" (here the Pallas kernel emulated), elsewhere the model's own order."""
+  sample_lib = importlib.import_module("trojax.sample")  # the module (trojax.sample is the function)
+  s = table_scene()
+  factored, _ = denoise(tiny, s, hand, num_grasps=2, key=jax.random.key(3), edge_attention="factored")
+  assert sample_lib._evaluated_as(tiny, None) is tiny  # the CPU: the stored order
+  monkeypatch.setattr(sample_lib, "_on_gpu", lambda: True)
+  monkeypatch.setattr(edge_softmax, "implementation", lambda: "interpret")
+  assert sample_lib._evaluated_as(tiny, None).config.denoiser.edge_attention == "fused"
+  fused, mask = denoise(tiny, s, hand, num_grasps=2, key=jax.random.key(3))
+  m = np.asarray(mask)
+  np.testing.assert_allclose(np.asarray(fused)[:, m], np.asarray(factored)[:, m], atol=1e-4)
+  assert float(np.abs(np.asarray(factored)[:, m, :3, 3]).max()) > 1e-3  # not an empty comparison
+  dense = dataclasses.replace(tiny, config=dataclasses.replace(
+      tiny.config, denoiser=dataclasses.replace(tiny.config.denoiser, edge_attention="dense")))
+  assert sample_lib._evaluated_as(dense, None) is dense  # an order the model names is kept
+  with pytest.raises(trojax.TrojaxError, match="edge_attention"):
+    trojax.sample(tiny, s, hand, num_grasps=1, key=jax.random.key(0), edge_attention="flash")
 
 
 def test_sample_rejects_bad_inputs(tiny, hand):

@@ -11,6 +11,12 @@ link poses. `condition` (a (3,3) / (4,4) palm orientation in the world, or one p
 switches to orientation-conditioned sampling (REFERENCE.md §3): the palm's +z is the approach
 direction (docs/HANDS.md).
 
+`edge_attention` picks the denoiser's evaluation order for the call (the same function on the same
+parameters, kernels/edge_softmax.py): None runs "fused" on a GPU for a model stored as "factored":
+the Triton kernel sampled 10M 1.14x faster (H100 and H200) and 0.2B 1.01-1.12x (two H200s), never
+slower (docs/BENCHMARKS.md, 2026-12-23). Training keeps "factored": the kernel's backward recomputes
+the reference.
+
 Note: `trojax.sample` is this function (re-exported); the module is `trojax.sample` too, so
 import helpers with `from trojax.sample import Grasps, denoise`.
 """
@@ -29,6 +35,7 @@ from trojax import ik, se3
 from trojax.errors import TrojaxError
 from trojax.hand.model import FIXED, HandModel, forward_kinematics, jit_forward_kinematics
 from trojax.model import diffusion, graph, representation
+from trojax.model.denoiser import EDGE_ATTENTION
 from trojax.model.params import Params
 
 
@@ -190,10 +197,28 @@ def _program(params: Params, hand: HandModel, num_grasps: int, conditioned: bool
   return entry[1], entry[2]
 
 
-def _prepare(params, scene, hand, num_grasps, condition):
+def _on_gpu() -> bool:
+  return jax.default_backend() == "gpu"
+
+
+def _evaluated_as(params: Params, edge_attention: str | None) -> Params:
+  """params whose denoiser runs in `edge_attention` order (see the module's docstring)."""
+  own = params.config.denoiser.edge_attention
+  if edge_attention is None:
+    edge_attention = "fused" if own == "factored" and _on_gpu() else own
+  if edge_attention not in EDGE_ATTENTION:
+    raise TrojaxError(f"edge_attention must be None or one of {EDGE_ATTENTION}, got {edge_attention!r}")
+  if edge_attention == own:
+    return params
+  d = dataclasses.replace(params.config.denoiser, edge_attention=edge_attention)
+  return dataclasses.replace(params, config=dataclasses.replace(params.config, denoiser=d))
+
+
+def _prepare(params, scene, hand, num_grasps, condition, edge_attention):
   if not isinstance(params, Params):
     raise TrojaxError(f"params must be a trojax.model.Params (from trojax.model.init or "
                       f"trojax.load_checkpoint), got {type(params).__name__}")
+  params = _evaluated_as(params, edge_attention)
   if not isinstance(num_grasps, (int, np.integer)) or num_grasps < 1:
     raise TrojaxError(f"num_grasps must be a positive int, got {num_grasps!r}")
   hand = _hand(hand)
@@ -202,20 +227,21 @@ def _prepare(params, scene, hand, num_grasps, condition):
   env = _points(scene, "env_points", pc.env_k, pc.num_env)
   R = np.broadcast_to(np.eye(3, dtype=np.float32), (num_grasps, 3, 3)) if condition is None \
       else _condition(condition, num_grasps)
-  return hand, obj, env, R
+  return params, hand, obj, env, R
 
 
 def sample(params: Params, scene, hand, *, num_grasps: int, key, condition=None,
-           num_seeds: int = 8) -> Grasps:
+           num_seeds: int = 8, edge_attention: str | None = None) -> Grasps:
   """Samples `num_grasps` grasps of `hand` for `scene`: DDIM over link poses, then IK."""
-  hand, obj, env, R = _prepare(params, scene, hand, num_grasps, condition)
+  params, hand, obj, env, R = _prepare(params, scene, hand, num_grasps, condition, edge_attention)
   run, _ = _program(params, hand, int(num_grasps), condition is not None, True, int(num_seeds))
   return run(params, obj, env, R, key)
 
 
-def denoise(params: Params, scene, hand, *, num_grasps: int, key, condition=None):
+def denoise(params: Params, scene, hand, *, num_grasps: int, key, condition=None,
+            edge_attention: str | None = None):
   """Diffusion only: (G,L,4,4) denoised link poses (identity on links outside the graph) and
   the (L,) mask of graph links. What `sample` retargets; for timing and inspection."""
-  hand, obj, env, R = _prepare(params, scene, hand, num_grasps, condition)
+  params, hand, obj, env, R = _prepare(params, scene, hand, num_grasps, condition, edge_attention)
   run, arr = _program(params, hand, int(num_grasps), condition is not None, False, 0)
   return run(params, obj, env, R, key), jnp.asarray(arr.target_mask)
