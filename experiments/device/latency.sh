@@ -10,7 +10,8 @@
 nvidia-smi -L; date
 base="$XLA_FLAGS"
 for flags in "" "--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CONDITIONAL,WHILE"; do
-  XLA_FLAGS="$base $flags" TROJAX_BENCH_OUT=$OUT/latency.md timeout -k 20 -s INT ${LATENCY_S:-200} \
+  # XLA reads a flag value that does not start with "--" as a file name: no bare space.
+  XLA_FLAGS="$(echo $base $flags)" TROJAX_BENCH_OUT=$OUT/latency.md timeout -k 20 -s INT ${LATENCY_S:-200} \
     python3 experiments/bench_sample.py --presets ${PRESETS:-10M 0.2B} --edge-attention factored \
     --batches 16 --repeats 5 >> $OUT/latency.log 2>&1
   echo "XLA_FLAGS='$flags' rc $?"; date
