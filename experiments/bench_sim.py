@@ -123,6 +123,13 @@ def bench_one(hand, desc, scene, protocol: str, batch: int, distinct: int, repea
   return sec, max(first - sec, 0.0), float(np.mean(np.asarray(rep.success))), rep.summary()
 
 
+def early_exit_calls() -> list[tuple[int, float]]:
+  """The last check's early-exit calls, (worlds, s with the copy back): close + pull 1, then
+  one a later pull, from the runner check_grasps used last (WarpRunner.last_pulls)."""
+  runner = next(reversed(check_mod._RUNNERS.values()))[3]
+  return list(getattr(runner, "last_pulls", []))
+
+
 def bench_c(hand, desc, scene, protocol: str, batch: int, distinct: int, workers: int, opt):
   """The same grasps in C MuJoCo (float64) over `workers` processes, one timed call (process
   start-up included: a pool is spawned per call)."""
@@ -175,7 +182,7 @@ def main(argv=None) -> None:
   scene, object_name = table_scene(args.object)
   exits = (False, True) if args.early_exit else (False,)
   warp_rows = [(c, g, e) for c in args.warp_contacts for g in args.warp_graph for e in exits]  # a row each
-  rows = []
+  rows, pull_notes = [], []
   for name, hand, desc in loaded_hands(args.hands):
     for protocol in args.protocols:
       for impl in ([] if args.c_only else args.impls):
@@ -190,6 +197,11 @@ def main(argv=None) -> None:
                               ([f"graph {graph}"] if graph else []) + (["early exit"] if early else []))
             rows.append([name, label, args.devices, protocol, b, b / sec, b * STEPS[protocol] / sec, sec, compile_s, rate])
             print(rows[-1], summary, flush=True)
+            if early:
+              calls = early_exit_calls()
+              pull_notes.append(f"{name} {b} ({label}): " + ", ".join(f"{n} ({t:.2f})" for n, t in calls) +
+                                f"; outside them {sec - sum(t for _, t in calls):.2f}")
+              print("early exit, worlds (s) a call:", pull_notes[-1], flush=True)
       for n in args.c_workers:
         b = max(args.batches)
         sec, rate = bench_c(hand, desc, scene, protocol, b, args.distinct, n, opt)
@@ -208,6 +220,9 @@ def main(argv=None) -> None:
           f"Newton {opt.iterations}/{opt.ls_iterations} iterations, {opt.cone} cones (impratio "
           f"{opt.impratio:g}), timestep {opt.timestep} s{knobs}; median of {args.repeats} calls after a "
           f"compiling one.")
+  if pull_notes:
+    note += (" Early exit's calls in the last timed check, worlds (s, with the copy back): "
+             + "; ".join(pull_notes) + " (outside: the median call less these, the host's gathers and puts).")
   if args.c_only:
     note = f"\n\nNo MJX rows (--c-only); object {object_name}, {opt.cone} cones, {args.distinct} distinct grasps tiled."
   if args.c_workers:

@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 import trojax
 from trojax.scene import Scene
-from trojax.sim import build_sim, check_grasps, reference_check_grasps
+from trojax.sim import build_sim, check as check_mod, check_grasps, reference_check_grasps
 from trojax.sim.build import SimOptions
 from trojax.sim.check import MAX_DISPLACEMENT, SUCCESS, _mat_to_quat
 from trojax.sim.check_warp import CONTACTS_PER_PAIR, object_in_root, warp_runner
@@ -79,6 +79,9 @@ def test_early_exit_keeps_every_outcome(setup, warp):
   assert ok.any() and not ok.all()
   np.testing.assert_allclose(got[ok], full[ok], atol=1e-6)
   assert np.all(got[~ok] > MAX_DISPLACEMENT) and np.all(got[~ok] <= full[~ok] + 1e-6)
+  runner = next(reversed(check_mod._RUNNERS.values()))[3]  # the one this check used
+  assert [n for n, _ in runner.last_pulls] == [B] + [int(ok.sum())] * 5  # the held grasp alone
+  assert all(t > 0 for _, t in runner.last_pulls)
   with pytest.raises(trojax.TrojaxError, match="SimOptions.early_exit"):
     SimOptions(early_exit=True)
 

@@ -56,6 +56,7 @@ or, through LLVM, for the CPU (cached in ~/.cache/warp).
 
 from __future__ import annotations
 
+import time
 import typing
 
 import jax
@@ -143,6 +144,9 @@ class WarpRunner:
     self.devices = devices
     self.data: dict[int, object] = {}
     self.compiled: dict[int, object] = {}
+    # early exit's last check, call by call: (worlds, seconds including the copy back), the
+    # first (close + pull 1) then one per later pull; what experiments/bench_sim.py reports
+    self.last_pulls: list[tuple[int, float]] = []
 
   def _data(self, batch: int):
     """Warp Data for a call of `batch` worlds, sized for one device's share of them (each device
@@ -186,7 +190,9 @@ class WarpRunner:
     gathered into the smallest power-of-two batch that holds them (padded with copies; over
     several devices, rounded up to a multiple of their number)."""
     B = len(args[0])
+    t0 = time.perf_counter()
     at = jax.device_get(self.first(self.mw, self._data(B), self.dj, *args))  # Pulled of (B,...) arrays
+    self.last_pulls = [(B, time.perf_counter() - t0)]
     pulls = _DIRECTIONS * FORCE_PER_KG * self.sim.object_mass
     for f_world in pulls[1:]:
       alive = np.flatnonzero(at.travel <= MAX_DISPLACEMENT)  # NaN is past it too
@@ -195,7 +201,9 @@ class WarpRunner:
       n = padded(1 << (alive.size - 1).bit_length(), self.devices)
       idx = np.concatenate([alive, np.full(n - alive.size, alive[-1])])
       carried = put_split(jax.tree.map(lambda x: x[idx], at), self.devices)
+      t0 = time.perf_counter()
       out = jax.device_get(self.more(self.mw, self._data(n), carried, jnp.asarray(f_world, jnp.float32)))
+      self.last_pulls.append((n, time.perf_counter() - t0))
       at = jax.tree.map(lambda x, y: _put(x, alive, y[:alive.size]), at, out)
     qpos = at.state[STATE.index("qpos")]
     return jax.vmap(force_report)(*map(jnp.asarray, (qpos, at.travel, at.pen_obj, at.pen_env, at.contacts)))
