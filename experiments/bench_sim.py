@@ -15,7 +15,7 @@ to run, each on the same grasps: "jax" (default) and "warp" (MuJoCo Warp, force 
 trojax.sim.check_warp; needs warp-lang), so their success rates should agree. `--c-workers N [M ...]` adds, per hand,
 protocol and N, one timed C MuJoCo check (trojax.sim.reference_check_grasps, float64, N processes) of
 the largest batch: the CPU alternative on the same machine. `--early-exit` runs each warp row also
-with SimOptions.early_exit (failed grasps dropped between pulls), the baseline in the same process;
+with SimOptions.early_exit (grasps failed by the first pull dropped), the baseline in the same process;
 env-steps/s counts the protocol's steps a grasp either way, not the steps simulated.
 
 Offline machines: hands and the object come from the trojax cache (set TROJAX_CACHE to a copy);
@@ -167,7 +167,7 @@ def main(argv=None) -> None:
                  help="warp rows: CUDA graph capture modes, a row each (SimOptions.warp_graph; "
                       "default: MJX's)")
   p.add_argument("--early-exit", action="store_true",
-                 help="warp rows: each also with SimOptions.early_exit (failed grasps dropped between pulls)")
+                 help="warp rows: each also with SimOptions.early_exit (grasps failed by the first pull dropped)")
   p.add_argument("--devices", type=int, default=1,
                  help="devices each call's batch is split over (check_grasps(devices=N)); batches "
                       "should be multiples of N")

@@ -6,7 +6,7 @@ a projection onto MuJoCo Warp's measured GPU step cost.
 Why: the force protocol succeeds only if the object's largest travel over all six pulls stays
 within MAX_DISPLACEMENT, so a grasp that has passed it after pull k has failed for good, and the
 pulls after k cannot change its outcome. So a batched check can run pull by pull and compact the
-batch between pulls (SimOptions(impl="warp", early_exit=True) does). Whether that pays depends
+batch between pulls (SimOptions(impl="warp", early_exit=True) does, once: after the first). Whether that pays depends
 on when grasps fail, which this script counts in C MuJoCo (trojax.sim.check.reference_travel_by_pull,
 float64), and on how MuJoCo Warp's step time scales with the batch. On the H100 (docs/BENCHMARKS.md, 2026-12-22) a step costs a + b * N
 for N worlds, fitted through the 4,096- and 16,384-grasp rows (MEASURED below). The projection

@@ -65,8 +65,8 @@ def test_warp_batch_equals_one_by_one(setup, warp):
 
 
 def test_early_exit_keeps_every_outcome(setup, warp):
-  """Pulled pull by pull, failed grasps dropped in between (here the held grasp goes on alone, in
-  a smaller batch): the same reasons and contact queries, the held grasp's travel as in one
+  """Closed and pulled once, failed grasps dropped, then the other five pulls (here the held grasp
+  goes on alone, in a smaller batch): the same reasons and contact queries, the held grasp's travel as in one
   uninterrupted program (its state carried over exactly), the failures' travel already past
   the limit when they were dropped."""
   early = check_grasps(setup["hand"], setup["single"], setup["T"], setup["q"], protocol="force",
@@ -80,7 +80,7 @@ def test_early_exit_keeps_every_outcome(setup, warp):
   np.testing.assert_allclose(got[ok], full[ok], atol=1e-6)
   assert np.all(got[~ok] > MAX_DISPLACEMENT) and np.all(got[~ok] <= full[~ok] + 1e-6)
   runner = next(reversed(check_mod._RUNNERS.values()))[3]  # the one this check used
-  assert [n for n, _ in runner.last_pulls] == [B] + [int(ok.sum())] * 5  # the held grasp alone
+  assert [n for n, _ in runner.last_pulls] == [B, int(ok.sum())]  # then the held grasp alone
   assert all(t > 0 for _, t in runner.last_pulls)
   with pytest.raises(trojax.TrojaxError, match="SimOptions.early_exit"):
     SimOptions(early_exit=True)

@@ -136,7 +136,7 @@ class SimOptions:
   impl: str = "jax"  # MJX implementation of the check's steps: "jax", or "warp" (force protocol; trojax.sim.check)
   warp_contacts: int | None = None  # impl="warp": contacts allocated a world (None: 4 per contact pair)
   warp_graph: str | None = None  # impl="warp": CUDA graph capture (warp.JaxCallableGraphMode name; None: MJX's)
-  early_exit: bool = False  # impl="warp": drop grasps between pulls once they have failed (trojax.sim.check_warp)
+  early_exit: bool = False  # impl="warp": drop grasps failed by the first pull (trojax.sim.check_warp)
 
   def __post_init__(self):
     for name, allowed in (("cone", ("elliptic", "pyramidal")), ("hand_geometry", ("fit", "hull")),
@@ -147,7 +147,7 @@ class SimOptions:
       raise TrojaxError(f"SimOptions.warp_graph: expected None or one of {WARP_GRAPH_MODES}, "
                         f"got {self.warp_graph!r}")
     if self.early_exit and self.impl != "warp":
-      raise TrojaxError("SimOptions.early_exit: only impl='warp' runs the force check pull by pull")
+      raise TrojaxError("SimOptions.early_exit: only impl='warp' runs the force check in two calls")
     if self.warp_contacts is not None and self.warp_contacts < 1:
       raise TrojaxError(f"SimOptions.warp_contacts: must be at least 1 (or None), got {self.warp_contacts}")
 

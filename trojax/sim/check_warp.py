@@ -34,19 +34,22 @@ for bench_sim to compare.
 
 Early exit (`SimOptions.early_exit`): the protocol succeeds only if the object's largest travel
 over all six pulls stays within MAX_DISPLACEMENT, so a grasp past it after some pull has failed
-for good. With the option on, the batch is closed and pulled once in one program, then pulled
-once more per program, with only the grasps still within it, carried into a smaller batch (sizes
-rounded up to powers of two, one program each). Successes, reasons and every other field come
-out as without it, except for the failed grasps. Their `displacement` is the travel when they
-were dropped, which is already past the limit. A grasp that would later have gone non-finite
-reads DISPLACED rather than UNSTABLE. In C MuJoCo most failing grasps have failed by the end of
-the first pull, and 41-78% of the world-steps remain (experiments/early_exit.py, 2026-12-22). The
-speed-up on a GPU is not measured yet.
+for good. With the option on, the batch is closed and pulled once in one program, then the
+grasps still within it are carried into a smaller batch (rounded up to a power of two, one
+program each size) and pulled the other five times in one more program. Successes, reasons and
+every other field come out as without it, except for the failed grasps. Their `displacement` is
+the travel when they were dropped, which is already past the limit. A grasp that would later have
+gone non-finite reads DISPLACED rather than UNSTABLE. In C MuJoCo nearly every failing grasp has
+failed by the end of the first pull (pulls 2-6 drop at most 8 in 100; experiments/early_exit.py,
+2026-12-22). One exit there, not one a pull: on a GPU, dropping grasps after every pull, five
+calls, gave 1.11x on Allegro (H100) and 1.00x on Shadow (H200) against the 1.4x that the work
+left predicted, the gap a cost a call (docs/BENCHMARKS.md, 2026-12-23). This one-exit form is not
+yet timed on a GPU; `WarpRunner.last_pulls` records each call's size and seconds.
 
 Several devices (`check_grasps(..., devices=N)`, trojax.sim.devices): each program (the whole
-protocol, and early exit's closed-and-pulled-once and pulled-once-more) runs inside shard_map,
+protocol, and early exit's closed-and-pulled-once and the-other-pulls) runs inside shard_map,
 B/n worlds a device, each device stepping its own replicated copy of a Data sized for its share
-(`_data`: contacts for B/n worlds). Early exit gathers the survivors on the host between pulls as
+(`_data`: contacts for B/n worlds). Early exit gathers the survivors on the host after the first pull as
 on one device, and pads their batch up to a multiple of the device count. On 2 forced CPU devices
 both paths give the one-device reports (tests/test_sim_warp.py; the whole protocol by hand).
 
@@ -144,8 +147,8 @@ class WarpRunner:
     self.devices = devices
     self.data: dict[int, object] = {}
     self.compiled: dict[int, object] = {}
-    # early exit's last check, call by call: (worlds, seconds including the copy back), the
-    # first (close + pull 1) then one per later pull; what experiments/bench_sim.py reports
+    # early exit's last check, call by call: (worlds, seconds including the copy back) of close +
+    # pull 1, then of pulls 2-6 on the survivors; what experiments/bench_sim.py reports
     self.last_pulls: list[tuple[int, float]] = []
 
   def _data(self, batch: int):
@@ -186,23 +189,21 @@ class WarpRunner:
       return run(self.mw, self._data(len(pos)), self.dj, *args)
 
   def _pull_by_pull(self, args) -> GraspReport:
-    """Close and pull once, then pull again only the grasps still within MAX_DISPLACEMENT,
-    gathered into the smallest power-of-two batch that holds them (padded with copies; over
-    several devices, rounded up to a multiple of their number)."""
+    """Close and pull once, then pull the other five times only the grasps still within
+    MAX_DISPLACEMENT, gathered into the smallest power-of-two batch that holds them (padded with
+    copies; over several devices, rounded up to a multiple of their number), in one call."""
     B = len(args[0])
     t0 = time.perf_counter()
     at = jax.device_get(self.first(self.mw, self._data(B), self.dj, *args))  # Pulled of (B,...) arrays
     self.last_pulls = [(B, time.perf_counter() - t0)]
-    pulls = _DIRECTIONS * FORCE_PER_KG * self.sim.object_mass
-    for f_world in pulls[1:]:
-      alive = np.flatnonzero(at.travel <= MAX_DISPLACEMENT)  # NaN is past it too
-      if alive.size == 0:
-        break
+    alive = np.flatnonzero(at.travel <= MAX_DISPLACEMENT)  # NaN is past it too
+    if alive.size:
       n = padded(1 << (alive.size - 1).bit_length(), self.devices)
       idx = np.concatenate([alive, np.full(n - alive.size, alive[-1])])
       carried = put_split(jax.tree.map(lambda x: x[idx], at), self.devices)
+      rest = jnp.asarray(_DIRECTIONS[1:] * FORCE_PER_KG * self.sim.object_mass, jnp.float32)
       t0 = time.perf_counter()
-      out = jax.device_get(self.more(self.mw, self._data(n), carried, jnp.asarray(f_world, jnp.float32)))
+      out = jax.device_get(self.more(self.mw, self._data(n), carried, rest))
       self.last_pulls.append((n, time.perf_counter() - t0))
       at = jax.tree.map(lambda x, y: _put(x, alive, y[:alive.size]), at, out)
     qpos = at.state[STATE.index("qpos")]
@@ -235,7 +236,7 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
   whole(mw, dw, dj, obj_pos (3,), obj_quat (4,), R_root_world (3,3), q (J,)) -> GraspReport:
     closed 1 s, then pulled along the six world axes 1 s each;
   first(the same) -> Pulled: closed and pulled along +x;
-  more(mw, dw, Pulled, f_world (3,)) -> Pulled: pulled once more, by f_world."""
+  more(mw, dw, Pulled, f_worlds (k,3)) -> Pulled: pulled k more times, by each f_world in turn."""
   from trojax.sim.mjx_import import mjx
 
   dt = sim.options.timestep
@@ -283,9 +284,10 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
     d, p = closed(mw, dw, dj, obj_pos, obj_quat, R_root_world, q)
     return p._replace(state=tuple(getattr(d, k) for k in STATE))
 
-  def more(mw, dw, p: Pulled, f_world):
+  def more(mw, dw, p: Pulled, f_worlds):
     d = dw.replace(**dict(zip(STATE, p.state)))
-    d, travel = pull(mw, d, p.travel, p.ref, p.target, p.R_root_world, f_world)
+    (d, travel), _ = jax.lax.scan(
+        lambda c, f: (pull(mw, *c, p.ref, p.target, p.R_root_world, f), None), (d, p.travel), f_worlds)
     return p._replace(state=tuple(getattr(d, k) for k in STATE), travel=travel)
 
   return whole, first, more
