@@ -17,7 +17,7 @@ from trojax.scene import Scene
 from trojax.sim import build_sim, check as check_mod, check_grasps, reference_check_grasps
 from trojax.sim.build import SimOptions
 from trojax.sim.check import MAX_DISPLACEMENT, SUCCESS, _mat_to_quat
-from trojax.sim.check_warp import CONTACTS_PER_PAIR, object_in_root, warp_runner
+from trojax.sim.check_warp import CONTACTS_PER_PAIR, object_in_root, survivor_batch, warp_runner
 from trojax.sim.grasps import with_controls
 
 from simref import box_grasp
@@ -62,6 +62,22 @@ def test_warp_batch_equals_one_by_one(setup, warp):
                      batch_size=B, options=WARP)  # padded with copies of itself: other worlds
   for f in ("success", "reason", "contacts", "displacement", "penetration_object"):
     np.testing.assert_allclose(np.asarray(getattr(one, f))[0], np.asarray(getattr(warp, f))[0], atol=1e-6)
+
+
+def test_survivor_batch_is_the_smallest_allowed_size():
+  """Against a search of the allowed sizes (powers of two, multiples of an eighth of the batch,
+  the batch), then rounded up to the device count: what early exit pads the survivors to."""
+  assert survivor_batch(4608, 16384) == 6144  # Shadow's survivors of bench_sim's grasps (9 of 32)
+  assert survivor_batch(1, 16384) == 1 and survivor_batch(3000, 16384) == 4096
+  for batch in (1, 4, 9, 100, 16384):
+    eighth = -(-batch // 8)
+    sizes = sorted({1 << k for k in range(batch.bit_length() + 1)} |
+                   {m * eighth for m in range(1, 9)} | {batch})
+    for alive in range(1, batch + 1, max(1, batch // 97)):
+      want = next(n for n in sizes if n >= alive)
+      assert survivor_batch(alive, batch) == want, (alive, batch)
+      assert survivor_batch(alive, batch, devices=(0, 1, 2)) == -(-want // 3) * 3
+      assert want - alive < min(alive, eighth)  # the padding bound the docstring states
 
 
 def test_early_exit_keeps_every_outcome(setup, warp):

@@ -35,8 +35,8 @@ for bench_sim to compare.
 Early exit (`SimOptions.early_exit`): the protocol succeeds only if the object's largest travel
 over all six pulls stays within MAX_DISPLACEMENT, so a grasp past it after some pull has failed
 for good. With the option on, the batch is closed and pulled once in one program, then the
-grasps still within it are carried into a smaller batch (rounded up to a power of two, one
-program each size) and pulled the other five times in one more program. Successes, reasons and
+grasps still within it are carried into a smaller batch (`survivor_batch`: a power of two or a
+multiple of an eighth of the batch, one program each size) and pulled the other five times in one more program. Successes, reasons and
 every other field come out as without it, except for the failed grasps. Their `displacement` is
 the travel when they were dropped, which is already past the limit. A grasp that would later have
 gone non-finite reads DISPLACED rather than UNSTABLE. In C MuJoCo nearly every failing grasp has
@@ -190,15 +190,15 @@ class WarpRunner:
 
   def _pull_by_pull(self, args) -> GraspReport:
     """Close and pull once, then pull the other five times only the grasps still within
-    MAX_DISPLACEMENT, gathered into the smallest power-of-two batch that holds them (padded with
-    copies; over several devices, rounded up to a multiple of their number), in one call."""
+    MAX_DISPLACEMENT, gathered into a batch of `survivor_batch` worlds (padded with copies), in
+    one call."""
     B = len(args[0])
     t0 = time.perf_counter()
     at = jax.device_get(self.first(self.mw, self._data(B), self.dj, *args))  # Pulled of (B,...) arrays
     self.last_pulls = [(B, time.perf_counter() - t0)]
     alive = np.flatnonzero(at.travel <= MAX_DISPLACEMENT)  # NaN is past it too
     if alive.size:
-      n = padded(1 << (alive.size - 1).bit_length(), self.devices)
+      n = survivor_batch(alive.size, B, self.devices)
       idx = np.concatenate([alive, np.full(n - alive.size, alive[-1])])
       carried = put_split(jax.tree.map(lambda x: x[idx], at), self.devices)
       rest = jnp.asarray(_DIRECTIONS[1:] * FORCE_PER_KG * self.sim.object_mass, jnp.float32)
@@ -223,6 +223,15 @@ def object_in_root(sim: Sim, pos: np.ndarray, quat: np.ndarray):
   T_wo = np.asarray(sim.scene.T_world_object, np.float64)
   p = np.einsum("bij,bj->bi", R_rw, T_wo[:3, 3] - pos)
   return p, _mat_to_quat(R_rw @ T_wo[:3, :3]), R_rw
+
+
+def survivor_batch(alive: int, batch: int, devices: tuple | None = None) -> int:
+  """The batch early exit carries `alive` of `batch` grasps on in: the smallest of the next power
+  of two, the next multiple of batch / 8 and batch itself, so padding wastes under half the
+  survivors' work when few remain and under an eighth of the first batch's when many do, and at
+  most log2(batch / 8) + 9 sizes compile; then a multiple of the device count."""
+  eighth = max(1, -(-batch // 8))
+  return padded(min(1 << (alive - 1).bit_length(), -(-alive // eighth) * eighth, batch), devices)
 
 
 def _put(x: np.ndarray, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
