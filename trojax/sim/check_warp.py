@@ -34,17 +34,18 @@ for bench_sim to compare.
 
 Early exit (`SimOptions.early_exit`): the protocol succeeds only if the object's largest travel
 over all six pulls stays within MAX_DISPLACEMENT, so a grasp past it after some pull has failed
-for good. With the option on, the batch is closed and pulled once in one program, then the
-grasps still within it are carried into a smaller batch (`survivor_batch`: a power of two or a
-multiple of an eighth of the batch, one program each size) and pulled the other five times in one more program. Successes, reasons and
-every other field come out as without it, except for the failed grasps. Their `displacement` is
-the travel when they were dropped, which is already past the limit. A grasp that would later have
-gone non-finite reads DISPLACED rather than UNSTABLE. In C MuJoCo nearly every failing grasp has
-failed by the end of the first pull (pulls 2-6 drop at most 8 in 100; experiments/early_exit.py,
-2026-12-22). One exit there, not one a pull: on a GPU, dropping grasps after every pull, five
-calls, gave 1.11x on Allegro (H100) and 1.00x on Shadow (H200) against the 1.4x that the work
-left predicted, the gap a cost a call (docs/BENCHMARKS.md, 2026-12-23). This one-exit form is not
-yet timed on a GPU; `WarpRunner.last_pulls` records each call's size and seconds.
+for good. With the option on, the batch is closed and pulled once in one program, then the grasps
+still within it are carried into a smaller batch (`survivor_batch`: a power of two or a multiple
+of an eighth of the batch, one program each size) and pulled the other five times in one more
+program. Successes, reasons and every other field come out as without it, except for the failed
+grasps. Their `displacement` is the travel when they were dropped, which is already past the
+limit. A grasp that would later have gone non-finite reads DISPLACED rather than UNSTABLE. In C
+MuJoCo nearly every failing grasp has failed by the end of the first pull (pulls 2-6 drop at most
+8 in 100; experiments/early_exit.py, 2026-12-22). One exit there, not one a pull: on a GPU,
+dropping grasps after every pull, five calls, gave 1.11x on Allegro (H100) and 1.00x on Shadow
+(H200) against the 1.4x that the work left predicted, the gap a cost a call (docs/BENCHMARKS.md,
+2026-12-23). This one-exit form is not yet timed on a GPU; `WarpRunner.last_pulls` records each
+call's size and seconds.
 
 Several devices (`check_grasps(..., devices=N)`, trojax.sim.devices): each program (the whole
 protocol, and early exit's closed-and-pulled-once and the-other-pulls) runs inside shard_map,
@@ -185,10 +186,10 @@ class WarpRunner:
       args = put_split([jnp.asarray(a, jnp.float32) for a in (obj_pos, obj_quat, R_root_world, q)],
                        self.devices)
       if self.sim.options.early_exit:
-        return self._pull_by_pull(args)
+        return self._exit_after_first_pull(args)
       return run(self.mw, self._data(len(pos)), self.dj, *args)
 
-  def _pull_by_pull(self, args) -> GraspReport:
+  def _exit_after_first_pull(self, args) -> GraspReport:
     """Close and pull once, then pull the other five times only the grasps still within
     MAX_DISPLACEMENT, gathered into a batch of `survivor_batch` worlds (padded with copies), in
     one call."""
