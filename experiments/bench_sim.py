@@ -125,9 +125,9 @@ def bench_one(hand, desc, scene, protocol: str, batch: int, distinct: int, repea
 
 def early_exit_calls() -> list[tuple[int, float]]:
   """The last check's early-exit calls, (worlds, s with the copy back): close + pull 1, then
-  one a later pull, from the runner check_grasps used last (WarpRunner.last_pulls)."""
+  one a later pull, from the runner check_grasps used last (WarpRunner.last_calls)."""
   runner = next(reversed(check_mod._RUNNERS.values()))[3]
-  return list(getattr(runner, "last_pulls", []))
+  return list(getattr(runner, "last_calls", []))
 
 
 def bench_c(hand, desc, scene, protocol: str, batch: int, distinct: int, workers: int, opt):

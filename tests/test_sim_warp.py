@@ -96,8 +96,8 @@ def test_early_exit_keeps_every_outcome(setup, warp):
   np.testing.assert_allclose(got[ok], full[ok], atol=1e-6)
   assert np.all(got[~ok] > MAX_DISPLACEMENT) and np.all(got[~ok] <= full[~ok] + 1e-6)
   runner = next(reversed(check_mod._RUNNERS.values()))[3]  # the one this check used
-  assert [n for n, _ in runner.last_pulls] == [B, int(ok.sum())]  # then the held grasp alone
-  assert all(t > 0 for _, t in runner.last_pulls)
+  assert [n for n, _ in runner.last_calls] == [B, int(ok.sum())]  # then the held grasp alone
+  assert all(t > 0 for _, t in runner.last_calls)
   with pytest.raises(trojax.TrojaxError, match="SimOptions.early_exit"):
     SimOptions(early_exit=True)
 

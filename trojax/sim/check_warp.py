@@ -44,7 +44,7 @@ MuJoCo nearly every failing grasp has failed by the end of the first pull (pulls
 8 in 100; experiments/early_exit.py, 2026-12-22). One exit there, not one a pull: on a GPU,
 dropping grasps after every pull, five calls, gave 1.11x on Allegro (H100) and 1.00x on Shadow
 (H200) against the 1.4x that the work left predicted, the gap a cost a call (docs/BENCHMARKS.md,
-2026-12-23). This one-exit form is not yet timed on a GPU; `WarpRunner.last_pulls` records each
+2026-12-23). This one-exit form is not yet timed on a GPU; `WarpRunner.last_calls` records each
 call's size and seconds.
 
 Several devices (`check_grasps(..., devices=N)`, trojax.sim.devices): each program (the whole
@@ -114,7 +114,7 @@ def warp_runner(sim: Sim, signs, devices: tuple | None = None) -> "WarpRunner":
   def batched(f, axes=grasp_args):
     return split(jax.vmap(f, in_axes=axes), devices, tuple(a == 0 for a in axes))
   return WarpRunner(sim, batched(whole), replicate(mw, devices), replicate(dj, devices), batched(first),
-                    batched(more, (None, None, 0, None)), devices)
+                    batched(more, (None, None, 0)), devices)
 
 
 def _quiet_iteration_caps(mw):
@@ -150,7 +150,7 @@ class WarpRunner:
     self.compiled: dict[int, object] = {}
     # early exit's last check, call by call: (worlds, seconds including the copy back) of close +
     # pull 1, then of pulls 2-6 on the survivors; what experiments/bench_sim.py reports
-    self.last_pulls: list[tuple[int, float]] = []
+    self.last_calls: list[tuple[int, float]] = []
 
   def _data(self, batch: int):
     """Warp Data for a call of `batch` worlds, sized for one device's share of them (each device
@@ -196,16 +196,15 @@ class WarpRunner:
     B = len(args[0])
     t0 = time.perf_counter()
     at = jax.device_get(self.first(self.mw, self._data(B), self.dj, *args))  # Pulled of (B,...) arrays
-    self.last_pulls = [(B, time.perf_counter() - t0)]
+    self.last_calls = [(B, time.perf_counter() - t0)]
     alive = np.flatnonzero(at.travel <= MAX_DISPLACEMENT)  # NaN is past it too
     if alive.size:
       n = survivor_batch(alive.size, B, self.devices)
       idx = np.concatenate([alive, np.full(n - alive.size, alive[-1])])
       carried = put_split(jax.tree.map(lambda x: x[idx], at), self.devices)
-      rest = jnp.asarray(_DIRECTIONS[1:] * FORCE_PER_KG * self.sim.object_mass, jnp.float32)
       t0 = time.perf_counter()
-      out = jax.device_get(self.more(self.mw, self._data(n), carried, rest))
-      self.last_pulls.append((n, time.perf_counter() - t0))
+      out = jax.device_get(self.more(self.mw, self._data(n), carried))
+      self.last_calls.append((n, time.perf_counter() - t0))
       at = jax.tree.map(lambda x, y: _put(x, alive, y[:alive.size]), at, out)
     qpos = at.state[STATE.index("qpos")]
     return jax.vmap(force_report)(*map(jnp.asarray, (qpos, at.travel, at.pen_obj, at.pen_env, at.contacts)))
@@ -246,7 +245,7 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
   whole(mw, dw, dj, obj_pos (3,), obj_quat (4,), R_root_world (3,3), q (J,)) -> GraspReport:
     closed 1 s, then pulled along the six world axes 1 s each;
   first(the same) -> Pulled: closed and pulled along +x;
-  more(mw, dw, Pulled, f_worlds (k,3)) -> Pulled: pulled k more times, by each f_world in turn."""
+  more(mw, dw, Pulled) -> Pulled: the first's state pulled the other five times."""
   from trojax.sim.mjx_import import mjx
 
   dt = sim.options.timestep
@@ -283,21 +282,22 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
                      jnp.asarray(pulls[0], dw.qpos.dtype))
     return d, Pulled((), ref, travel, target, R_root_world, pen_obj, pen_env, contacts)
 
+  def the_other_pulls(mw, d, p: Pulled):
+    """(d, travel) after pulls 2-6, from d after the first."""
+    return jax.lax.scan(lambda c, f: (pull(mw, *c, p.ref, p.target, p.R_root_world, f), None),
+                        (d, p.travel), jnp.asarray(pulls[1:], d.qpos.dtype))[0]
+
   def whole(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
     d, p = closed(mw, dw, dj, obj_pos, obj_quat, R_root_world, q)
-    (d, travel), _ = jax.lax.scan(
-        lambda c, f: (pull(mw, *c, p.ref, p.target, R_root_world, f), None), (d, p.travel),
-        jnp.asarray(pulls[1:], dw.qpos.dtype))
+    d, travel = the_other_pulls(mw, d, p)
     return force_report(d.qpos, travel, p.pen_obj, p.pen_env, p.contacts)
 
   def first(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
     d, p = closed(mw, dw, dj, obj_pos, obj_quat, R_root_world, q)
     return p._replace(state=tuple(getattr(d, k) for k in STATE))
 
-  def more(mw, dw, p: Pulled, f_worlds):
-    d = dw.replace(**dict(zip(STATE, p.state)))
-    (d, travel), _ = jax.lax.scan(
-        lambda c, f: (pull(mw, *c, p.ref, p.target, p.R_root_world, f), None), (d, p.travel), f_worlds)
+  def more(mw, dw, p: Pulled):
+    d, travel = the_other_pulls(mw, dw.replace(**dict(zip(STATE, p.state))), p)
     return p._replace(state=tuple(getattr(d, k) for k in STATE), travel=travel)
 
   return whole, first, more
