@@ -1,6 +1,6 @@
 """Where one sampling call's time goes, kernel by kernel (issue 6): launches, memory or matmuls.
 
-  python experiments/profile_sample.py [--presets 10M 0.2B] [--grasps 256] [--ik]
+  python experiments/profile_sample.py [--presets 10M 0.2B] [--grasps 256] [--ik] [--unroll]
 
 For each preset, `trojax.sample.denoise` (20 DDIM steps, untrained weights, bench_sample's
 scene and hand; `--ik` profiles `trojax.sample`) is compiled and run once, then run `--calls`
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import gzip
 import json
 import re
@@ -72,8 +73,10 @@ def kind(name: str) -> str:
   return "matmul" if MATMUL.search(name) else "fusion/other"
 
 
-def profile(name: str, hand, calls: int, grasps: int, ik: bool):
-  params = model.init(name, key=jax.random.key(0))
+def profile(name: str, hand, calls: int, grasps: int, ik: bool, unroll: bool = False):
+  cfg = model.preset(name)
+  cfg = dataclasses.replace(cfg, denoiser=dataclasses.replace(cfg.denoiser, scan_layers=not unroll))
+  params = model.init(cfg, key=jax.random.key(0))
   s = scene()
   run = (lambda i: trojax.sample(params, s, hand, num_grasps=grasps, key=jax.random.key(i)).q) if ik else \
         (lambda i: denoise(params, s, hand, num_grasps=grasps, key=jax.random.key(i))[0])
@@ -113,11 +116,12 @@ def main(argv=None) -> None:
   p.add_argument("--top", type=int, default=12, help="kernels listed per preset")
   p.add_argument("--hand", default="procedural:10")
   p.add_argument("--ik", action="store_true", help="profile trojax.sample (diffusion + IK)")
+  p.add_argument("--unroll", action="store_true", help="unroll the denoiser's layer loop")
   args = p.parse_args(argv)
   hand = trojax.load_hand(args.hand)
   heads, kernels = [], []
   for name in args.presets:
-    params, wall_us, events = profile(name, hand, args.calls, args.grasps, args.ik)
+    params, wall_us, events = profile(name, hand, args.calls, args.grasps, args.ik, args.unroll)
     head, top = summary(name, params, args.grasps, args.calls, wall_us, events, args.top)
     heads.append(head)
     kernels += top
@@ -130,7 +134,7 @@ def main(argv=None) -> None:
                       "median us"], kernels)])
   benchlib.record(f"Sampling profile ({benchlib.device_name()})", text +
                   f"\n\n`python experiments/profile_sample.py --presets {' '.join(args.presets)} --grasps "
-                  f"{args.grasps}{' --ik' if args.ik else ''}`: {'trojax.sample' if args.ik else 'denoise (diffusion only)'}, "
+                  f"{args.grasps}{' --ik' if args.ik else ''}{' --unroll' if args.unroll else ''}`: {'trojax.sample' if args.ik else 'denoise (diffusion only)'}, "
                   f"hand {args.hand}, {args.calls} traced calls after one untraced, untrained weights. "
                   "Busy = summed kernel time over the calls' wall time.")
 
