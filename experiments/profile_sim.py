@@ -72,28 +72,26 @@ def per_step(events, steps: int) -> dict[str, tuple[float, float]]:
   return {n: (len(ds) / steps, sum(ds) / steps) for n, ds in by.items()}
 
 
+def _busy(table: dict) -> float:
+  """µs of kernel time a step, all kernels."""
+  return sum(us for _, us in table.values())
+
+
 def rows_for(hand_name: str, batches, walls, tables, top: int):
   """The head row per batch, and the `top` kernels by µs a step at the largest batch, with the
   slope between the smallest and largest batch in ns a world-step."""
   steps = STEPS["force"]
   lo, hi = batches[0], batches[-1]
-  heads = []
-  for b, wall, t in zip(batches, walls, tables):
-    busy = sum(us for _, us in t.values())
-    heads.append([hand_name, b, f"{wall * 1e3 / steps:.3f}", f"{busy / 1e3:.3f}",
-                  f"{busy * steps / (wall * 1e6):.0%}", f"{sum(n for n, _ in t.values()):.0f}",
-                  f"{b / wall:,.0f}"])
+  heads = [[hand_name, b, f"{wall * 1e3 / steps:.3f}", f"{_busy(t) / 1e3:.3f}",
+            f"{_busy(t) * steps / (wall * 1e6):.0%}", f"{sum(n for n, _ in t.values()):.0f}",
+            f"{b / wall:,.0f}"] for b, wall, t in zip(batches, walls, tables)]
   t_lo, t_hi = tables[0], tables[-1]
-  busy_hi = sum(us for _, us in t_hi.values())
-  ranked = sorted(t_hi.items(), key=lambda kv: -kv[1][1])[:top]
   kernels = []
-  for name, (n, us) in ranked:
+  for name, (n, us) in sorted(t_hi.items(), key=lambda kv: -kv[1][1])[:top]:
     us_lo = t_lo.get(name, (0.0, 0.0))[1]
-    slope = (us - us_lo) * 1e3 / (hi - lo) if hi > lo else float("nan")
-    kernels.append([hand_name, name, f"{n:.1f}", f"{us_lo:.1f}", f"{us:.1f}", f"{us / busy_hi:.1%}",
-                    f"{slope:.2f}"])
-  slope_all = ((busy_hi - sum(us for _, us in t_lo.values())) * 1e3 / (hi - lo)) if hi > lo else float("nan")
-  return heads, kernels, slope_all
+    kernels.append([hand_name, name, f"{n:.1f}", f"{us_lo:.1f}", f"{us:.1f}", f"{us / _busy(t_hi):.1%}",
+                    f"{(us - us_lo) * 1e3 / (hi - lo):.2f}"])
+  return heads, kernels, (_busy(t_hi) - _busy(t_lo)) * 1e3 / (hi - lo)
 
 
 def main(argv=None) -> None:
@@ -107,8 +105,8 @@ def main(argv=None) -> None:
   p.add_argument("--top", type=int, default=25, help="kernels listed per hand")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
-  if sorted(args.batches) != args.batches or len(set(args.batches)) != len(args.batches):
-    p.error(f"--batches: distinct sizes in ascending order, got {args.batches}")
+  if len(args.batches) < 2 or sorted(set(args.batches)) != args.batches:
+    p.error(f"--batches: two or more distinct sizes in ascending order, got {args.batches}")
   opt = SimOptions(cone="elliptic", impratio=10.0, impl="warp", warp_graph=args.graph)
   scene, object_name = table_scene(args.object)
   heads, kernels, slopes = [], [], []
