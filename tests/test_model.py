@@ -304,6 +304,29 @@ def test_ddim_deterministic_with_fixed_key(tiny, scene_nodes, hand):
   assert a.shape == (25, 9) and np.all(np.isfinite(a))
 
 
+@pytest.mark.parametrize("scan", [True, False])
+def test_ddim_step_invariant_work_hoisted_changes_nothing(tiny, scene_nodes, hand, scan):
+  # sample_links computes the scene's keys and values, the link geometry and every step's adaLN
+  # modulations once, before the loop; the reference runs the whole denoiser at each step's t.
+  scene, frame = scene_nodes
+  links = graph.link_inputs(hand.features)
+  cfg = dataclasses.replace(tiny.config, denoiser=dataclasses.replace(tiny.config.denoiser,
+                                                                       scan_layers=scan))
+  ts, ts_prev = diffusion.ddim_timesteps(cfg.diffusion)
+
+  def reference(p, key):
+    k0, k1 = jax.random.split(key)
+    x_T = jax.random.normal(k0, (links.mask.shape[0], 9), jnp.float32)
+    eps = lambda x, t: denoiser.apply(p, cfg.denoiser, x, t, links, scene, frame.scale)
+    return diffusion.ddim(eps, x_T, cfg.diffusion, ts, ts_prev, jnp.asarray(ts), key=k1)
+
+  hoisted = jax.jit(lambda p, k: diffusion.sample_links(p, cfg, links, scene, frame.scale, key=k))
+  for seed in range(2):
+    a, b = hoisted(tiny.denoiser, jax.random.key(seed)), jax.jit(reference)(tiny.denoiser, jax.random.key(seed))
+    assert not np.allclose(a[:3], 0)
+    np.testing.assert_allclose(a, b, atol=2e-5, rtol=1e-5)
+
+
 def test_palm_guidance_rotates_the_implied_palm():
   rng = np.random.default_rng(0)
   R = jax.vmap(trojax.se3.exp_so3)(jnp.asarray(rng.normal(size=(26, 3)), jnp.float32))

@@ -8,8 +8,11 @@ Edges enter attention as learned key and value offsets per edge (relative attent
 v_k + W_ev e_lk. Time conditions every block by adaLN-zero (DiT, Peebles & Xie 2023): the
 sinusoidal time embedding's MLP gives per-block shift, scale and gate, the gates start at zero.
 Heads (Table 2's "output layer dims") map each link to its position noise (3) and rotation noise
-(6). Scene nodes do not depend on the noisy poses: they are projected once per call and shared
-across vmapped grasps.
+(6). What does not depend on the noisy poses is split from the per-step work, so that DDIM does it
+before its loop: `shared` (the scene nodes' keys and values for every layer, the links' geometry
+embedding) once a call and shared across vmapped grasps, `conditioning` (the time MLP and every
+adaLN modulation) for all the steps in one batch; `apply_shared` is the rest, and `apply` all
+three (training, where each graph has its own timestep).
 
 `edge_attention="factored"` evaluates the same function with the edge projections moved onto the
 queries ((W_ek^T q) . e and (sum_k a_lk e_lk) W_ev): per edge it costs H*E multiply-adds instead of
@@ -28,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -173,30 +177,31 @@ def _modulate(h_GxD, shift_D, scale_D):
   return nn.layer_norm(h_GxD) * (1.0 + scale_D[None]) + shift_D[None]
 
 
-def block(p: dict, cfg: DenoiserConfig, h_GxD, c_D, src_KxD, e_GxKxE, mask_K):
-  """Pre-norm attention + FFN block with adaLN-zero; `src_KxD=None` is self-attention."""
+def block(p: dict, cfg: DenoiserConfig, h_GxD, mod_6xD, kv, e_GxKxE, mask_K):
+  """Pre-norm attention + FFN block with adaLN-zero (`mod_6xD`: shift, scale, gate twice).
+
+  `kv` is the scene block's precomputed (K,H,d) keys and values, or None for self-attention.
+  """
   dt, H = cfg.compute_dtype, cfg.heads
   G, D = h_GxD.shape
-  sh1, sc1, g1, sh2, sc2, g2 = jnp.split(nn.dense(p["mod"], jax.nn.silu(c_D)), 6)
+  sh1, sc1, g1, sh2, sc2, g2 = mod_6xD
   hn_GxD = _modulate(h_GxD, sh1, sc1)
-  src_KxD = hn_GxD if src_KxD is None else src_KxD
-  K = src_KxD.shape[0]
   q = nn.dense(p["q"], hn_GxD, dt).reshape(G, H, D // H)
-  k = nn.dense(p["k"], src_KxD, dt).reshape(K, H, D // H)
-  v = nn.dense(p["v"], src_KxD, dt).reshape(K, H, D // H)
-  att_GxHxd = edge_attention(cfg, q, k, v, e_GxKxE, p["ek"]["w"], p["ev"]["w"], mask_K)
+  if kv is None:
+    kv = (nn.dense(p["k"], hn_GxD, dt).reshape(G, H, D // H),
+          nn.dense(p["v"], hn_GxD, dt).reshape(G, H, D // H))
+  att_GxHxd = edge_attention(cfg, q, *kv, e_GxKxE, p["ek"]["w"], p["ev"]["w"], mask_K)
   h_GxD = h_GxD + g1[None] * nn.dense(p["o"], att_GxHxd.reshape(G, D), dt).astype(jnp.float32)
   ff_GxD = nn.mlp(p["ffn"], _modulate(h_GxD, sh2, sc2), dt)
   return h_GxD + g2[None] * ff_GxD.astype(jnp.float32)
 
 
-def link_tokens(p: dict, cfg: DenoiserConfig, x_Gx9, links: graph.LinkInputs, scale):
-  dt = cfg.compute_dtype
-  geo = nn.mlp(p["link_geom"], graph.link_geometry(links, scale), dt, final_activation=True)
-  parts = [x_Gx9.astype(jnp.float32), geo.astype(jnp.float32)]
+def link_tokens(p: dict, cfg: DenoiserConfig, x_Gx9, geo_GxC, links: graph.LinkInputs):
+  """(G,D) float32 from the noisy link vectors and the links' embedded geometry (`Shared.geo`)."""
+  parts = [x_Gx9.astype(jnp.float32), geo_GxC]
   if cfg.footprint:
     parts += [links.pos, links.kin]
-  return nn.dense(p["link_in"], jnp.concatenate(parts, axis=-1), dt).astype(jnp.float32)
+  return nn.dense(p["link_in"], jnp.concatenate(parts, axis=-1), cfg.compute_dtype).astype(jnp.float32)
 
 
 def scene_tokens(p: dict, cfg: DenoiserConfig, scene: graph.SceneNodes):
@@ -217,28 +222,68 @@ def edge_features(p: dict, cfg: DenoiserConfig, x_Gx9, scene: graph.SceneNodes):
   return nn.mlp(p["edge_rr"], rr, dt), (nn.mlp(p["edge_or"], orr, dt), nn.mlp(p["edge_er"], er, dt))
 
 
+class Shared(NamedTuple):
+  """What a graph's denoising steps share: nothing in it depends on the noisy poses or the step.
+
+  `scene_kv`: each layer's scene-block keys and values, ((layers,K,H,d), (layers,K,H,d)) in the
+  compute dtype; `geo`: the links' embedded geometry (G, link_embed_dim) float32.
+  """
+
+  scene_kv: tuple
+  geo: jax.Array
+  links: graph.LinkInputs
+  scene: graph.SceneNodes
+
+
+def shared(p: dict, cfg: DenoiserConfig, links: graph.LinkInputs, scene: graph.SceneNodes,
+           scale) -> Shared:
+  """The step-invariant part of `apply`; `scale` is the object's scale s in metres
+  (`representation.Frame.scale`). DDIM computes it once a call, not once a step."""
+  dt, H = cfg.compute_dtype, cfg.heads
+  s_KxD = scene_tokens(p, cfg, scene)
+  heads = lambda w: nn.dense(w, s_KxD, dt).reshape(s_KxD.shape[0], H, cfg.dim // H)
+  kv = jax.vmap(lambda lp: (heads(lp["scene"]["k"]), heads(lp["scene"]["v"])))(p["layers"])
+  geo = nn.mlp(p["link_geom"], graph.link_geometry(links, scale), dt, final_activation=True)
+  return Shared(kv, geo.astype(jnp.float32), links, scene)
+
+
+def conditioning(p: dict, cfg: DenoiserConfig, t) -> dict:
+  """Every adaLN modulation at timestep t: "blocks" (layers, 2, 6, D) for each layer's scene and
+  robot blocks and "final" (2, D), float32. A function of t alone, so DDIM computes it for all its
+  steps in one batch before the loop (the mod weights are a quarter of 0.2B's parameters)."""
+  D = cfg.dim
+  c_D = jax.nn.silu(nn.mlp(p["time"], time_embedding(t, D)))
+  mods = jax.vmap(lambda lp: jnp.stack([nn.dense(lp[b]["mod"], c_D) for b in ("scene", "rr")]))
+  return {"blocks": mods(p["layers"]).reshape(cfg.layers, 2, 6, D),
+          "final": nn.dense(p["final_mod"], c_D).reshape(2, D)}
+
+
+def apply_shared(p: dict, cfg: DenoiserConfig, x_Gx9, cond: dict, sh: Shared):
+  """`apply` from its step-invariant parts: `cond` from `conditioning`, `sh` from `shared`."""
+  h_GxD = link_tokens(p, cfg, x_Gx9, sh.geo, sh.links)
+  e_rr, e_scene = edge_features(p, cfg, x_Gx9, sh.scene)
+  all_K = jnp.ones((sh.scene_kv[0].shape[1],), bool)
+
+  def layer(h, inp):
+    lp, k, v, mod = inp
+    h = block(lp["scene"], cfg, h, mod[0], (k, v), e_scene, all_K)
+    return block(lp["rr"], cfg, h, mod[1], None, e_rr, sh.links.mask), None
+
+  xs = (p["layers"], *sh.scene_kv, cond["blocks"])
+  h_GxD, _ = jax.lax.scan(layer, h_GxD, xs, unroll=not cfg.scan_layers)
+  hn_GxD = _modulate(h_GxD, *cond["final"])
+  eps = jnp.concatenate([nn.mlp(p["pos_head"], hn_GxD, cfg.compute_dtype),
+                         nn.mlp(p["rot_head"], hn_GxD, cfg.compute_dtype)], axis=-1)
+  return eps.astype(jnp.float32) * sh.links.mask[:, None]
+
+
 def apply(p: dict, cfg: DenoiserConfig, x_Gx9, t, links: graph.LinkInputs,
           scene: graph.SceneNodes, scale):
   """Noisy link vectors (G,9) at timestep t -> predicted noise (G,9) float32 (0 on padding).
 
   `scale` is the object's scale s in metres (`representation.Frame.scale`).
   """
-  c_D = nn.mlp(p["time"], time_embedding(t, cfg.dim))
-  h_GxD = link_tokens(p, cfg, x_Gx9, links, scale)
-  s_KxD = scene_tokens(p, cfg, scene)
-  e_rr, e_scene = edge_features(p, cfg, x_Gx9, scene)
-  all_K = jnp.ones((s_KxD.shape[0],), bool)
-
-  def layer(h, lp):
-    h = block(lp["scene"], cfg, h, c_D, s_KxD, e_scene, all_K)
-    return block(lp["rr"], cfg, h, c_D, None, e_rr, links.mask), None
-
-  h_GxD, _ = jax.lax.scan(layer, h_GxD, p["layers"], unroll=not cfg.scan_layers)
-  shift, sc = jnp.split(nn.dense(p["final_mod"], jax.nn.silu(c_D)), 2)
-  hn_GxD = _modulate(h_GxD, shift, sc)
-  eps = jnp.concatenate([nn.mlp(p["pos_head"], hn_GxD, cfg.compute_dtype),
-                         nn.mlp(p["rot_head"], hn_GxD, cfg.compute_dtype)], axis=-1)
-  return eps.astype(jnp.float32) * links.mask[:, None]
+  return apply_shared(p, cfg, x_Gx9, conditioning(p, cfg, t), shared(p, cfg, links, scene, scale))
 
 
 def flops(cfg: DenoiserConfig, *, links: int = 25, scene_nodes: int = 50,

@@ -112,16 +112,18 @@ def clip_x0(cfg: DiffusionConfig, x0):
   return jnp.concatenate([jnp.clip(x0[..., :3], -c, c), jnp.clip(x0[..., 3:], -1.0, 1.0)], axis=-1)
 
 
-def ddim(eps_fn, x_T, cfg: DiffusionConfig, ts, ts_prev, *, key, guide=None):
-  """DDIM from x_T at ts[0] to x_0. eps_fn(x, t) -> eps; guide(x0, i) -> x0 (i = 1..M)."""
+def ddim(eps_fn, x_T, cfg: DiffusionConfig, ts, ts_prev, per_step, *, key, guide=None):
+  """DDIM from x_T at ts[0] to x_0. eps_fn(x, s) -> eps, with s the step's slice of `per_step` (a
+  pytree with a leading axis of len(ts); ts itself for eps_fn(x, t)); guide(x0, i) -> x0
+  (i = 1..M)."""
   ab_T = jnp.asarray(alpha_bar(cfg), jnp.float32)
   M = len(ts)
 
   def step(x, inp):
-    i, t, tp = inp
+    i, t, tp, s = inp
     a = ab_T[t]
     ap = jnp.where(tp >= 0, ab_T[jnp.maximum(tp, 0)], 1.0)
-    eps = eps_fn(x, t)
+    eps = eps_fn(x, s)
     x0 = clip_x0(cfg, (x - jnp.sqrt(1.0 - a) * eps) / jnp.sqrt(a))
     if guide is not None:
       x0 = guide(x0, i + 1)
@@ -131,7 +133,8 @@ def ddim(eps_fn, x_T, cfg: DiffusionConfig, ts, ts_prev, *, key, guide=None):
     direction = jnp.sqrt(jnp.maximum(1.0 - ap - sigma ** 2, 0.0))
     return jnp.sqrt(ap) * x0 + direction * eps + cfg.noise_scale * sigma * z, None
 
-  xs = (jnp.arange(M, dtype=jnp.int32), jnp.asarray(ts, jnp.int32), jnp.asarray(ts_prev, jnp.int32))
+  xs = (jnp.arange(M, dtype=jnp.int32), jnp.asarray(ts, jnp.int32), jnp.asarray(ts_prev, jnp.int32),
+        per_step)
   x0, _ = jax.lax.scan(step, x_T.astype(jnp.float32), xs)
   return x0
 
@@ -140,9 +143,17 @@ def sample_links(p: dict, cfg, links: graph.LinkInputs, scene: graph.SceneNodes,
   """One unconditioned grasp: x_T ~ N(0, I) -> x_0 (G,9). `cfg` is a ModelConfig."""
   k0, k1 = jax.random.split(key)
   x_T = jax.random.normal(k0, (links.mask.shape[0], REP_DIM), jnp.float32)
-  eps_fn = lambda x, t: denoiser.apply(p, cfg.denoiser, x, t, links, scene, scale)
   ts, ts_prev = ddim_timesteps(cfg.diffusion)
-  return ddim(eps_fn, x_T, cfg.diffusion, ts, ts_prev, key=k1)
+  eps_fn, conds = _denoiser_steps(p, cfg, links, scene, scale, ts)
+  return ddim(eps_fn, x_T, cfg.diffusion, ts, ts_prev, conds, key=k1)
+
+
+def _denoiser_steps(p: dict, cfg, links, scene, scale, ts):
+  """eps_fn(x, cond) for `ddim` and the conditioning of every step in `ts`: what depends only on
+  the scene, the hand or the timestep is computed here, before the loop, not in each step."""
+  sh = denoiser.shared(p, cfg.denoiser, links, scene, scale)
+  conds = jax.vmap(lambda t: denoiser.conditioning(p, cfg.denoiser, t))(jnp.asarray(ts, jnp.int32))
+  return lambda x, c: denoiser.apply_shared(p, cfg.denoiser, x, c, sh), conds
 
 
 # Orientation-conditioned sampling -------------------------------------------------------------
@@ -201,7 +212,7 @@ def conditioned_links(p: dict, cfg, links: graph.LinkInputs, scene: graph.SceneN
   k0, k1 = jax.random.split(key)
   z = jax.random.normal(k0, x_init_Gx9.shape, jnp.float32)
   x_t = math.sqrt(ab[t_star]) * x_init_Gx9.astype(jnp.float32) + math.sqrt(1.0 - ab[t_star]) * z
-  eps_fn = lambda x, t: denoiser.apply(p, cfg.denoiser, x, t, links, scene, scale)
   ts, ts_prev = ddim_timesteps(cfg.diffusion, t_star, M)
+  eps_fn, conds = _denoiser_steps(p, cfg, links, scene, scale, ts)
   guide = palm_guide(R_target_3x3, R_link_palm_Gx3x3, w_G, M)
-  return ddim(eps_fn, x_t, cfg.diffusion, ts, ts_prev, key=k1, guide=guide)
+  return ddim(eps_fn, x_t, cfg.diffusion, ts, ts_prev, conds, key=k1, guide=guide)
