@@ -130,8 +130,10 @@ def main(argv=None) -> None:
   p.add_argument("--hand", default="procedural:10")
   p.add_argument("--forward-batch", type=int, default=1024, help="graphs in the forward-only row")
   p.add_argument("--repeats", type=int, default=5)
-  p.add_argument("--unroll", action="store_true", help="unroll the denoiser's layer loop")
+  p.add_argument("--layer-loop", choices=benchlib.LAYER_LOOPS, default="default",
+                 help="the denoiser's layer loop: trojax.sample's default (unrolled on a GPU) or as named")
   args = p.parse_args(argv)
+  unroll = benchlib.unrolled(args.layer_loop)
   hand = trojax.load_hand(args.hand)
   s = scene()
   rows, latency, forward = [], [], []
@@ -140,7 +142,7 @@ def main(argv=None) -> None:
       order = kernel_tiling(mode)
       cfg = model.preset(name)
       cfg = dataclasses.replace(cfg, denoiser=dataclasses.replace(cfg.denoiser, edge_attention=order,
-                                                                  scan_layers=not args.unroll))
+                                                                  scan_layers=not unroll))
       params = model.init(cfg, key=jax.random.key(0))
       steps = cfg.diffusion.steps
       fwd_s, xla = forward_bench(params, hand, args.forward_batch, args.repeats)
@@ -152,10 +154,10 @@ def main(argv=None) -> None:
       print(forward[-1], flush=True)
       for B in args.batches:
         d_s, d_first = timed(lambda i: denoise(params, s, hand, num_grasps=B, key=jax.random.key(i),
-                                             edge_attention=order)[0],
+                                             edge_attention=order, unroll=unroll)[0],
                              args.repeats)
         f_s, f_first = timed(lambda i: trojax.sample(params, s, hand, num_grasps=B, key=jax.random.key(i),
-                                                   edge_attention=order),
+                                                   edge_attention=order, unroll=unroll),
                              args.repeats)
         per_graph = model_flops(cfg.denoiser, B)
         achieved = per_graph * steps * B / d_s
@@ -164,9 +166,9 @@ def main(argv=None) -> None:
         print(rows[-1], flush=True)
       R = trojax.se3.exp_so3(jnp.asarray([0.0, np.pi / 2, 0.0], jnp.float32))
       lat, _ = timed(lambda i: trojax.sample(params, s, hand, num_grasps=16, key=jax.random.key(i),
-                                             edge_attention=order), args.repeats)
+                                             edge_attention=order, unroll=unroll), args.repeats)
       clat, _ = timed(lambda i: trojax.sample(params, s, hand, num_grasps=16, key=jax.random.key(i),
-                                              condition=R, edge_attention=order), args.repeats)
+                                              condition=R, edge_attention=order, unroll=unroll), args.repeats)
       latency.append([name, mode, lat * 1e3, clat * 1e3])
       print(latency[-1], flush=True)
   text = "\n\n".join([
@@ -185,7 +187,7 @@ def main(argv=None) -> None:
                   "IK 8 seeds x 20 LM iterations (trojax.ik defaults); medians after a warm-up call. Model FLOPs per graph: "
                   "the factored count, the scene's, hand's and timestep's share spread over a scene's grasps "
                   "(`denoiser.flops`; XLA's count with the layer loop unrolled beside it)"
-                  + ("; layer loop unrolled" if args.unroll else "; layer loop as lax.scan")
+                  + ("; layer loop unrolled" if unroll else "; layer loop as lax.scan")
                   + (f"; XLA_FLAGS={flags}" if (flags := os.environ.get("XLA_FLAGS", "").strip()) else "")
                   + ".")
 

@@ -8,6 +8,8 @@ With the layer loop as lax.scan, each layer's weights are sliced from the stacke
 and cast to bfloat16, and the scene nodes' keys and values projected, inside the DDIM loop: a
 kernel each, every step. Unrolled, none of that depends on the step, so XLA can move it out of
 the loop (on the CPU the compiled 0.2B sampler's DDIM step falls from 1,245 to 987 kernels).
+Since 2026-12-24 trojax.sample unrolls on a GPU by default (`unroll=None`); this passes `unroll`
+explicitly, so the scanned row stays the baseline.
 This times `trojax.sample` (diffusion + IK) both ways in one process, on the same scene, hand and
 untrained weights as bench_sample, with the module's default edge attention; the scanned row is
 the baseline. First-call seconds include the compile, which unrolling makes longer.
@@ -16,7 +18,6 @@ the baseline. First-call seconds include the compile, which unrolling makes long
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -41,14 +42,12 @@ def main(argv=None) -> None:
   rows = []
   for name in args.presets:
     base = None
-    for scan in (True, False):
-      cfg = model.preset(name)
-      cfg = dataclasses.replace(cfg, denoiser=dataclasses.replace(cfg.denoiser, scan_layers=scan))
-      params = model.init(cfg, key=jax.random.key(0))
+    params = model.init(name, key=jax.random.key(0))
+    for unroll in (False, True):
       sec, first = timed(lambda i: trojax.sample(params, s, hand, num_grasps=args.grasps,
-                                                 key=jax.random.key(i)), args.repeats)
+                                                 key=jax.random.key(i), unroll=unroll), args.repeats)
       base = base or sec
-      rows.append([name, "scan" if scan else "unrolled", args.grasps, sec * 1e3, base / sec, first])
+      rows.append([name, "unrolled" if unroll else "scan", args.grasps, sec * 1e3, base / sec, first])
       print(rows[-1], flush=True)
   text = benchlib.table(["preset", "layer loop", "grasps", "ms a call (median)", "speed-up", "first call s"], rows)
   benchlib.record(f"Sampling latency: layer loop scanned or unrolled ({benchlib.device_name()})", text +

@@ -25,6 +25,15 @@ def train_flops_per_sample(model_cfg) -> float:
   return 3 * n_t * denoiser.flops(model_cfg.denoiser, graphs_per_scene=n_t)
 
 
+LAYER_LOOPS = ("default", "scan", "unrolled")
+
+
+def unrolled(layer_loop: str) -> bool:
+  """--layer-loop's choice as trojax.sample's `unroll`, "default" resolved as the sampler
+  resolves it (unrolled on a GPU), so that a row can say which loop ran."""
+  return jax.default_backend() == "gpu" if layer_loop == "default" else layer_loop == "unrolled"
+
+
 def median_seconds(fn, *, repeats: int = 7, min_time: float = 0.2) -> float:
   """Median wall time of fn() (which must block until done), after one warm-up call."""
   fn()

@@ -1,6 +1,6 @@
 """Where one sampling call's time goes, kernel by kernel (issue 6): launches, memory or matmuls.
 
-  python experiments/profile_sample.py [--presets 10M 0.2B] [--grasps 256] [--ik] [--unroll]
+  python experiments/profile_sample.py [--presets 10M 0.2B] [--grasps 256] [--ik] [--layer-loop scan]
 
 For each preset, `trojax.sample.denoise` (20 DDIM steps, untrained weights, bench_sample's
 scene and hand; `--ik` profiles `trojax.sample`) is compiled and run once, then run `--calls`
@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import dataclasses
 import gzip
 import json
 import re
@@ -73,13 +72,11 @@ def kind(name: str) -> str:
   return "matmul" if MATMUL.search(name) else "fusion/other"
 
 
-def profile(name: str, hand, calls: int, grasps: int, ik: bool, unroll: bool = False):
-  cfg = model.preset(name)
-  cfg = dataclasses.replace(cfg, denoiser=dataclasses.replace(cfg.denoiser, scan_layers=not unroll))
-  params = model.init(cfg, key=jax.random.key(0))
+def profile(name: str, hand, calls: int, grasps: int, ik: bool, unroll: bool):
+  params = model.init(name, key=jax.random.key(0))
   s = scene()
-  run = (lambda i: trojax.sample(params, s, hand, num_grasps=grasps, key=jax.random.key(i)).q) if ik else \
-        (lambda i: denoise(params, s, hand, num_grasps=grasps, key=jax.random.key(i))[0])
+  run = (lambda i: trojax.sample(params, s, hand, num_grasps=grasps, key=jax.random.key(i), unroll=unroll).q) \
+      if ik else (lambda i: denoise(params, s, hand, num_grasps=grasps, key=jax.random.key(i), unroll=unroll)[0])
   jax.block_until_ready(run(0))  # compile outside the trace
   with tempfile.TemporaryDirectory() as tmp:
     with jax.profiler.trace(tmp, create_perfetto_trace=True):
@@ -116,12 +113,14 @@ def main(argv=None) -> None:
   p.add_argument("--top", type=int, default=12, help="kernels listed per preset")
   p.add_argument("--hand", default="procedural:10")
   p.add_argument("--ik", action="store_true", help="profile trojax.sample (diffusion + IK)")
-  p.add_argument("--unroll", action="store_true", help="unroll the denoiser's layer loop")
+  p.add_argument("--layer-loop", choices=benchlib.LAYER_LOOPS, default="default",
+                 help="the denoiser's layer loop: trojax.sample's default (unrolled on a GPU) or as named")
   args = p.parse_args(argv)
+  unroll = benchlib.unrolled(args.layer_loop)
   hand = trojax.load_hand(args.hand)
   heads, kernels = [], []
   for name in args.presets:
-    params, wall_us, events = profile(name, hand, args.calls, args.grasps, args.ik, args.unroll)
+    params, wall_us, events = profile(name, hand, args.calls, args.grasps, args.ik, unroll)
     head, top = summary(name, params, args.grasps, args.calls, wall_us, events, args.top)
     heads.append(head)
     kernels += top
@@ -132,9 +131,11 @@ def main(argv=None) -> None:
                      heads),
       benchlib.table(["preset", "kernel", "kind", "runs a call", "ms a call", "share of kernel time",
                       "median us"], kernels)])
+  flags = (" --ik" if args.ik else "") + ("" if args.layer_loop == "default" else f" --layer-loop {args.layer_loop}")
   benchlib.record(f"Sampling profile ({benchlib.device_name()})", text +
                   f"\n\n`python experiments/profile_sample.py --presets {' '.join(args.presets)} --grasps "
-                  f"{args.grasps}{' --ik' if args.ik else ''}{' --unroll' if args.unroll else ''}`: {'trojax.sample' if args.ik else 'denoise (diffusion only)'}, "
+                  f"{args.grasps}{flags}`: {'trojax.sample' if args.ik else 'denoise (diffusion only)'}, "
+                  f"layer loop {'unrolled' if unroll else 'scanned'}, "
                   f"hand {args.hand}, {args.calls} traced calls after one untraced, untrained weights. "
                   "Busy = summed kernel time over the calls' wall time.")
 

@@ -322,7 +322,8 @@ def test_ddim_step_invariant_work_hoisted_changes_nothing(tiny, scene_nodes, han
 
   hoisted = jax.jit(lambda p, k: diffusion.sample_links(p, cfg, links, scene, frame.scale, key=k))
   for seed in range(2):
-    a, b = hoisted(tiny.denoiser, jax.random.key(seed)), jax.jit(reference)(tiny.denoiser, jax.random.key(seed))
+    key = jax.random.key(seed)
+    a, b = hoisted(tiny.denoiser, key), jax.jit(reference)(tiny.denoiser, key)
     assert not np.allclose(a[:3], 0)
     np.testing.assert_allclose(a, b, atol=2e-5, rtol=1e-5)
 
@@ -366,24 +367,32 @@ def test_sample_end_to_end(tiny, hand):
 
 
 def test_sample_evaluation_order(tiny, hand, monkeypatch):
-  """`edge_attention` changes how the denoiser is evaluated, not what it computes: on a GPU the
-  default is "fused" (here the Pallas kernel emulated), elsewhere the model's own order."""
+  """`edge_attention` and `unroll` change how the denoiser is evaluated, not what it computes: on
+  a GPU the default is "fused" (here the Pallas kernel emulated) with the layer loop unrolled,
+  elsewhere the model's own order and loop."""
   sample_lib = importlib.import_module("trojax.sample")  # the module (trojax.sample is the function)
   s = table_scene()
-  factored, _ = denoise(tiny, s, hand, num_grasps=2, key=jax.random.key(3), edge_attention="factored")
-  assert sample_lib._evaluated_as(tiny, None) is tiny  # the CPU: the stored order
+  assert tiny.config.denoiser.scan_layers
+  factored, _ = denoise(tiny, s, hand, num_grasps=2, key=jax.random.key(3), edge_attention="factored",
+                        unroll=False)
+  assert sample_lib._evaluated_as(tiny, None, None) is tiny  # the CPU: the stored order and loop
+  assert not sample_lib._evaluated_as(tiny, None, True).config.denoiser.scan_layers
   monkeypatch.setattr(sample_lib, "_on_gpu", lambda: True)
   monkeypatch.setattr(edge_softmax, "implementation", lambda: "interpret")
-  assert sample_lib._evaluated_as(tiny, None).config.denoiser.edge_attention == "fused"
+  on_gpu = sample_lib._evaluated_as(tiny, None, None).config.denoiser
+  assert on_gpu.edge_attention == "fused" and not on_gpu.scan_layers
+  assert sample_lib._evaluated_as(tiny, None, False).config.denoiser.scan_layers  # asked for: kept
   fused, mask = denoise(tiny, s, hand, num_grasps=2, key=jax.random.key(3))
   m = np.asarray(mask)
   np.testing.assert_allclose(np.asarray(fused)[:, m], np.asarray(factored)[:, m], atol=1e-4)
   assert float(np.abs(np.asarray(factored)[:, m, :3, 3]).max()) > 1e-3  # not an empty comparison
   dense = dataclasses.replace(tiny, config=dataclasses.replace(
       tiny.config, denoiser=dataclasses.replace(tiny.config.denoiser, edge_attention="dense")))
-  assert sample_lib._evaluated_as(dense, None) is dense  # an order the model names is kept
+  assert sample_lib._evaluated_as(dense, None, None).config.denoiser.edge_attention == "dense"  # kept
   with pytest.raises(trojax.TrojaxError, match="edge_attention"):
     trojax.sample(tiny, s, hand, num_grasps=1, key=jax.random.key(0), edge_attention="flash")
+  with pytest.raises(trojax.TrojaxError, match="unroll"):
+    trojax.sample(tiny, s, hand, num_grasps=1, key=jax.random.key(0), unroll="yes")
 
 
 def test_sample_rejects_bad_inputs(tiny, hand):

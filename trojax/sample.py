@@ -15,7 +15,10 @@ direction (docs/HANDS.md).
 parameters, kernels/edge_softmax.py): None runs "fused" on a GPU for a model stored as "factored":
 the Triton kernel sampled 10M 1.14x faster (H100 and H200) and 0.2B 1.01-1.12x (two H200s), never
 slower (docs/BENCHMARKS.md, 2026-12-23). Training keeps "factored": the kernel's backward recomputes
-the reference.
+the reference. `unroll` does the same for the denoiser's layer loop: None unrolls it on a GPU
+(whatever the model's `scan_layers`), where one scene x 16 grasps ran 1.05x (0.2B) and 1.10x (10M)
+faster on an H200 (2026-12-24): a scanned loop slices and casts each layer's weights in every DDIM
+step. Elsewhere the model's own `scan_layers` stands (on the CPU unrolling made 10M slower).
 
 Note: `trojax.sample` is this function (re-exported); the module is `trojax.sample` too, so
 import helpers with `from trojax.sample import Grasps, denoise`.
@@ -201,24 +204,28 @@ def _on_gpu() -> bool:
   return jax.default_backend() == "gpu"
 
 
-def _evaluated_as(params: Params, edge_attention: str | None) -> Params:
-  """params whose denoiser runs in `edge_attention` order (see the module's docstring)."""
-  own = params.config.denoiser.edge_attention
+def _evaluated_as(params: Params, edge_attention: str | None, unroll: bool | None) -> Params:
+  """params whose denoiser runs in `edge_attention` order, its layer loop unrolled or scanned as
+  `unroll` says (None: the module docstring's defaults)."""
+  own = params.config.denoiser
   if edge_attention is None:
-    edge_attention = "fused" if own == "factored" and _on_gpu() else own
+    edge_attention = "fused" if own.edge_attention == "factored" and _on_gpu() else own.edge_attention
   if edge_attention not in EDGE_ATTENTION:
     raise TrojaxError(f"edge_attention must be None or one of {EDGE_ATTENTION}, got {edge_attention!r}")
-  if edge_attention == own:
+  if unroll is not None and not isinstance(unroll, bool):
+    raise TrojaxError(f"unroll must be None, True or False, got {unroll!r}")
+  scan = (own.scan_layers and not _on_gpu()) if unroll is None else not unroll
+  if (edge_attention, scan) == (own.edge_attention, own.scan_layers):
     return params
-  d = dataclasses.replace(params.config.denoiser, edge_attention=edge_attention)
+  d = dataclasses.replace(own, edge_attention=edge_attention, scan_layers=scan)
   return dataclasses.replace(params, config=dataclasses.replace(params.config, denoiser=d))
 
 
-def _prepare(params, scene, hand, num_grasps, condition, edge_attention):
+def _prepare(params, scene, hand, num_grasps, condition, edge_attention, unroll):
   if not isinstance(params, Params):
     raise TrojaxError(f"params must be a trojax.model.Params (from trojax.model.init or "
                       f"trojax.load_checkpoint), got {type(params).__name__}")
-  params = _evaluated_as(params, edge_attention)
+  params = _evaluated_as(params, edge_attention, unroll)
   if not isinstance(num_grasps, (int, np.integer)) or num_grasps < 1:
     raise TrojaxError(f"num_grasps must be a positive int, got {num_grasps!r}")
   hand = _hand(hand)
@@ -231,17 +238,17 @@ def _prepare(params, scene, hand, num_grasps, condition, edge_attention):
 
 
 def sample(params: Params, scene, hand, *, num_grasps: int, key, condition=None,
-           num_seeds: int = 8, edge_attention: str | None = None) -> Grasps:
+           num_seeds: int = 8, edge_attention: str | None = None, unroll: bool | None = None) -> Grasps:
   """Samples `num_grasps` grasps of `hand` for `scene`: DDIM over link poses, then IK."""
-  params, hand, obj, env, R = _prepare(params, scene, hand, num_grasps, condition, edge_attention)
+  params, hand, obj, env, R = _prepare(params, scene, hand, num_grasps, condition, edge_attention, unroll)
   run, _ = _program(params, hand, int(num_grasps), condition is not None, True, int(num_seeds))
   return run(params, obj, env, R, key)
 
 
 def denoise(params: Params, scene, hand, *, num_grasps: int, key, condition=None,
-            edge_attention: str | None = None):
+            edge_attention: str | None = None, unroll: bool | None = None):
   """Diffusion only: (G,L,4,4) denoised link poses (identity on links outside the graph) and
   the (L,) mask of graph links. What `sample` retargets; for timing and inspection."""
-  params, hand, obj, env, R = _prepare(params, scene, hand, num_grasps, condition, edge_attention)
+  params, hand, obj, env, R = _prepare(params, scene, hand, num_grasps, condition, edge_attention, unroll)
   run, arr = _program(params, hand, int(num_grasps), condition is not None, False, 0)
   return run(params, obj, env, R, key), jnp.asarray(arr.target_mask)

@@ -250,7 +250,7 @@ def shared(p: dict, cfg: DenoiserConfig, links: graph.LinkInputs, scene: graph.S
 def conditioning(p: dict, cfg: DenoiserConfig, t) -> dict:
   """Every adaLN modulation at timestep t: "blocks" (layers, 2, 6, D) for each layer's scene and
   robot blocks and "final" (2, D), float32. A function of t alone, so DDIM computes it for all its
-  steps in one batch before the loop (the mod weights are a quarter of 0.2B's parameters)."""
+  steps in one batch before the loop (the mod weights are 31% of 0.2B's parameters)."""
   D = cfg.dim
   c_D = jax.nn.silu(nn.mlp(p["time"], time_embedding(t, D)))
   mods = jax.vmap(lambda lp: jnp.stack([nn.dense(lp[b]["mod"], c_D) for b in ("scene", "rr")]))
