@@ -1,7 +1,7 @@
 """Where the force check's GPU time goes on MuJoCo Warp, kernel by kernel (issue 4).
 
   python experiments/profile_sim.py [--hands allegro shadow] [--batches 4096 16384]
-                                    [--graph NONE] [--object pybullet_random/000]
+                                    [--graph NONE] [--object pybullet_random/000] [--phase-s 0.2]
 
 bench_sim measures MuJoCo Warp's step at about 0.9 ms fixed plus 0.2 µs a world (H100,
 2026-12-22), and 10,000 grasps/s needs the per-world part cut about 3x. C MuJoCo's stage timers
@@ -18,6 +18,12 @@ a CUDA graph (MJX's default, WARP) may show as one launch. Kernel times are the 
 way; the wall time a step under NONE includes launch overhead that graphs hide, so take the
 fixed cost from bench_sim. Where the trace has no GPU (a CPU run) it lists the XLA CPU
 runtime's ops, which tests the script, not the GPU.
+
+Under NONE every step launches its kernels from the host, so the whole check is host-bound: on an
+H200 the 1,024-world check took 59 s traced, and the 4,096 one did not fit a 330 s call
+(2026-12-24). `--phase-s S` shortens the closing and each of the six pulls to S seconds (S = 0.2:
+40 steps each, 280 in all) for the profile alone: the kernels and their cost a step are the
+check's, the outcomes are not (the "success" of such a run means nothing).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from bench_sim import STEPS, grasps, loaded_hands, table_scene  # noqa: E402
 from profile_sample import kernel_events, read_trace  # noqa: E402
 
 from trojax.sim import check as check_mod  # noqa: E402
+from trojax.sim import check_warp  # noqa: E402
 from trojax.sim.build import WARP_GRAPH_MODES, SimOptions  # noqa: E402
 
 # Warp names a kernel <module path>.<function>_<hash>_cuda_kernel_forward; the function is enough.
@@ -77,10 +84,16 @@ def _busy(table: dict) -> float:
   return sum(us for _, us in table.values())
 
 
-def rows_for(hand_name: str, batches, walls, tables, top: int):
+def shorten_phases(phase_s: float, timestep: float) -> int:
+  """Sets MuJoCo Warp's check to close and pull for `phase_s` seconds each (read when its program
+  is traced); the steps of one check."""
+  check_warp.CLOSE_S = check_warp.FORCE_S = phase_s
+  return 7 * int(round(phase_s / timestep))
+
+
+def rows_for(hand_name: str, batches, walls, tables, top: int, steps: int):
   """The head row per batch, and the `top` kernels by µs a step at the largest batch, with the
   slope between the smallest and largest batch in ns a world-step."""
-  steps = STEPS["force"]
   lo, hi = batches[0], batches[-1]
   heads = [[hand_name, b, f"{wall * 1e3 / steps:.3f}", f"{_busy(t) / 1e3:.3f}",
             f"{_busy(t) * steps / (wall * 1e6):.0%}", f"{sum(n for n, _ in t.values()):.0f}",
@@ -103,11 +116,16 @@ def main(argv=None) -> None:
   p.add_argument("--object", default="pybullet_random/000")
   p.add_argument("--distinct", type=int, default=32)
   p.add_argument("--top", type=int, default=25, help="kernels listed per hand")
+  p.add_argument("--phase-s", type=float, default=None,
+                 help="seconds of closing and of each pull, for the profile alone (default: the protocol's 1 s)")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
   if len(args.batches) < 2 or sorted(set(args.batches)) != args.batches:
     p.error(f"--batches: two or more distinct sizes in ascending order, got {args.batches}")
   opt = SimOptions(cone="elliptic", impratio=10.0, impl="warp", warp_graph=args.graph)
+  if args.phase_s is not None and not 0 < args.phase_s <= 1:
+    p.error(f"--phase-s: seconds in (0, 1], got {args.phase_s}")
+  steps = STEPS["force"] if args.phase_s is None else shorten_phases(args.phase_s, opt.timestep)
   scene, object_name = table_scene(args.object)
   heads, kernels, slopes = [], [], []
   for name, hand, desc in loaded_hands(args.hands):
@@ -115,9 +133,9 @@ def main(argv=None) -> None:
     for b in args.batches:
       wall, events = profiled_check(hand, desc, scene, b, args.distinct, opt)
       walls.append(wall)
-      tables.append(per_step(events, STEPS["force"]))
+      tables.append(per_step(events, steps))
       print(f"{name} {b}: {wall:.2f} s, {len(events)} kernels", flush=True)
-    h, k, slope = rows_for(name, args.batches, walls, tables, args.top)
+    h, k, slope = rows_for(name, args.batches, walls, tables, args.top, steps)
     heads += h
     kernels += k
     slopes.append(f"{name} {slope:.2f}")
@@ -129,11 +147,12 @@ def main(argv=None) -> None:
                       "grasps/s (traced)"], heads),
       benchlib.table(["hand", "kernel", "launches a step", f"µs a step at {lo}", f"µs a step at {hi}",
                       f"share at {hi}", "ns a world-step (slope)"], kernels)])
+  phases = "" if args.phase_s is None else f" --phase-s {args.phase_s}"
   note = (f"\n\n`python experiments/profile_sim.py --hands {' '.join(args.hands)} --batches "
-          f"{' '.join(map(str, args.batches))} --graph {args.graph}`: one traced force check per batch "
+          f"{' '.join(map(str, args.batches))} --graph {args.graph}{phases}`: one traced force check per batch "
           f"after a compiling one, bench_sim's grasps ({args.distinct} distinct, tiled), object "
           f"{object_name}, elliptic cones (impratio 10), Newton {opt.iterations}/{opt.ls_iterations}, "
-          f"{opt.timestep} s, {STEPS['force']} steps. Busy = summed kernel time over the call's wall "
+          f"{opt.timestep} s, {steps} steps. Busy = summed kernel time over the call's wall "
           f"time. Slope of all kernels together, ns a world-step: {', '.join(slopes)}.")
   benchlib.record(f"Force-check kernel profile, MuJoCo Warp ({benchlib.device_name()})", text + note,
                   out=args.out)
