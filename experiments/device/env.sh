@@ -55,7 +55,7 @@
 # factored fused; then warp.sh with [".gpucache", ".warp1"], sim_profile.sh with [".gpucache",
 # ".warp2"] (profile_sim.py: MuJoCo Warp's kernels and their cost a world), and early_exit.sh with
 # HANDS="shadow allegro" BATCHES=16384.
-# 2026-12-24 from 05:00 UTC (one H200 after four failed starts): bench_unroll.py on the new code and
+# 2026-12-24 from 05:00 UTC (one H200 after five failed starts): bench_unroll.py on the new code and
 # on a copy of the old one carried as out/base (110 s; the hoisting gave 1.07-1.10x, unrolling then
 # 1.05x for 0.2B, now trojax.sample's GPU default), profile_sample.py 0.2B 16 unrolled (28 s, with
 # warp.sh's first part), sim_profile.sh (cut at 280 s: under graph NONE the whole 1,400-step check
