@@ -130,8 +130,7 @@ def main(argv=None) -> None:
   p.add_argument("--hand", default="procedural:10")
   p.add_argument("--forward-batch", type=int, default=1024, help="graphs in the forward-only row")
   p.add_argument("--repeats", type=int, default=5)
-  p.add_argument("--layer-loop", choices=benchlib.LAYER_LOOPS, default="default",
-                 help="the denoiser's layer loop: trojax.sample's default (unrolled on a GPU) or as named")
+  benchlib.add_layer_loop(p)
   args = p.parse_args(argv)
   unroll = benchlib.unrolled(args.layer_loop)
   hand = trojax.load_hand(args.hand)

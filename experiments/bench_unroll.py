@@ -8,11 +8,10 @@ With the layer loop as lax.scan, each layer's weights are sliced from the stacke
 and cast to bfloat16, and the scene nodes' keys and values projected, inside the DDIM loop: a
 kernel each, every step. Unrolled, none of that depends on the step, so XLA can move it out of
 the loop (on the CPU the compiled 0.2B sampler's DDIM step falls from 1,245 to 987 kernels).
-Since 2026-12-24 trojax.sample unrolls on a GPU by default (`unroll=None`); this passes `unroll`
-explicitly, so the scanned row stays the baseline.
 This times `trojax.sample` (diffusion + IK) both ways in one process, on the same scene, hand and
-untrained weights as bench_sample, with the module's default edge attention; the scanned row is
-the baseline. First-call seconds include the compile, which unrolling makes longer.
+untrained weights as bench_sample, with the module's default edge attention. It passes `unroll`
+explicitly (trojax.sample unrolls on a GPU by default since 2026-12-24), so the scanned row stays
+the baseline. First-call seconds include the compile.
 """
 
 from __future__ import annotations

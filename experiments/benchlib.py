@@ -25,7 +25,9 @@ def train_flops_per_sample(model_cfg) -> float:
   return 3 * n_t * denoiser.flops(model_cfg.denoiser, graphs_per_scene=n_t)
 
 
-LAYER_LOOPS = ("default", "scan", "unrolled")
+def add_layer_loop(parser) -> None:
+  parser.add_argument("--layer-loop", choices=("default", "scan", "unrolled"), default="default",
+                      help="the denoiser's layer loop: trojax.sample's default (unrolled on a GPU) or as named")
 
 
 def unrolled(layer_loop: str) -> bool:

@@ -113,8 +113,7 @@ def main(argv=None) -> None:
   p.add_argument("--top", type=int, default=12, help="kernels listed per preset")
   p.add_argument("--hand", default="procedural:10")
   p.add_argument("--ik", action="store_true", help="profile trojax.sample (diffusion + IK)")
-  p.add_argument("--layer-loop", choices=benchlib.LAYER_LOOPS, default="default",
-                 help="the denoiser's layer loop: trojax.sample's default (unrolled on a GPU) or as named")
+  benchlib.add_layer_loop(p)
   args = p.parse_args(argv)
   unroll = benchlib.unrolled(args.layer_loop)
   hand = trojax.load_hand(args.hand)

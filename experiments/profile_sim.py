@@ -99,12 +99,13 @@ def rows_for(hand_name: str, batches, walls, tables, top: int, steps: int):
             f"{_busy(t) * steps / (wall * 1e6):.0%}", f"{sum(n for n, _ in t.values()):.0f}",
             f"{b / wall:,.0f}"] for b, wall, t in zip(batches, walls, tables)]
   t_lo, t_hi = tables[0], tables[-1]
+  busy_hi = _busy(t_hi)
   kernels = []
   for name, (n, us) in sorted(t_hi.items(), key=lambda kv: -kv[1][1])[:top]:
     us_lo = t_lo.get(name, (0.0, 0.0))[1]
-    kernels.append([hand_name, name, f"{n:.1f}", f"{us_lo:.1f}", f"{us:.1f}", f"{us / _busy(t_hi):.1%}",
+    kernels.append([hand_name, name, f"{n:.1f}", f"{us_lo:.1f}", f"{us:.1f}", f"{us / busy_hi:.1%}",
                     f"{(us - us_lo) * 1e3 / (hi - lo):.2f}"])
-  return heads, kernels, (_busy(t_hi) - _busy(t_lo)) * 1e3 / (hi - lo)
+  return heads, kernels, (busy_hi - _busy(t_lo)) * 1e3 / (hi - lo)
 
 
 def main(argv=None) -> None:

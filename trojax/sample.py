@@ -207,14 +207,14 @@ def _on_gpu() -> bool:
 def _evaluated_as(params: Params, edge_attention: str | None, unroll: bool | None) -> Params:
   """params whose denoiser runs in `edge_attention` order, its layer loop unrolled or scanned as
   `unroll` says (None: the module docstring's defaults)."""
-  own = params.config.denoiser
+  own, gpu = params.config.denoiser, _on_gpu()
   if edge_attention is None:
-    edge_attention = "fused" if own.edge_attention == "factored" and _on_gpu() else own.edge_attention
+    edge_attention = "fused" if own.edge_attention == "factored" and gpu else own.edge_attention
   if edge_attention not in EDGE_ATTENTION:
     raise TrojaxError(f"edge_attention must be None or one of {EDGE_ATTENTION}, got {edge_attention!r}")
   if unroll is not None and not isinstance(unroll, bool):
     raise TrojaxError(f"unroll must be None, True or False, got {unroll!r}")
-  scan = (own.scan_layers and not _on_gpu()) if unroll is None else not unroll
+  scan = (own.scan_layers and not gpu) if unroll is None else not unroll
   if (edge_attention, scan) == (own.edge_attention, own.scan_layers):
     return params
   d = dataclasses.replace(own, edge_attention=edge_attention, scan_layers=scan)
