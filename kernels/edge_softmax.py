@@ -150,7 +150,24 @@ def _one_query(q, qe_ref, bias_ref, e_refs, a_ref, ebar_ref, *, N, Ks, H, E, chu
     m = hmask_H[:, None] & (ch_C < E)[None, :]
     qe_HxC = plgpu.load(qe_ref.at[row_H[:, None], ch_C[None, :]], mask=m, other=0.0)
     logits = [l + _dot(edges(i, c), qe_HxC, 1, 1) for i, l in enumerate(logits)]
-  for i, (_, kmask, _, rows) in enumerate(segs):
+  a = segment_softmax(logits, [(kmask, rows) for _, kmask, _, rows in segs], bias_ref, a_ref, h_H,
+                      hmask_H, scale)
+  for c in chunks:
+    ch_C = c * C + jnp.arange(C)
+    ebar_HxC = sum(_dot(a_KxH.astype(e_refs[i].dtype), edges(i, c), 0, 0) for i, a_KxH in enumerate(a))
+    plgpu.store(ebar_ref.at[row_H[:, None], ch_C[None, :]], ebar_HxC.astype(ebar_ref.dtype),
+                mask=hmask_H[:, None] & (ch_C < E)[None, :])
+
+
+def segment_softmax(logits, segs, bias_ref, a_ref, h_H, hmask_H, scale: float) -> list:
+  """Inside a kernel: each key segment's (Kp, Hp) edge logits, scaled and added to their rows of
+  the node bias, then one softmax over every segment's keys together, stored into a_ref and
+  returned per segment. `segs`: each segment's (key mask, rows of bias and a). Shared by this
+  module's kernel and kernels/edge_mlp_softmax.py's."""
+  from jax.experimental.pallas import triton as plgpu
+
+  logits = list(logits)
+  for i, (kmask, rows) in enumerate(segs):
     both = kmask[:, None] & hmask_H[None, :]
     bias = plgpu.load(bias_ref.at[rows[:, None], h_H[None, :]], mask=both, other=0.0)
     # Padded keys get -inf-like logits (exp -> 0); padded heads are finite rows never stored.
@@ -159,14 +176,10 @@ def _one_query(q, qe_ref, bias_ref, e_refs, a_ref, ebar_ref, *, N, Ks, H, E, chu
   p = [jnp.exp(l - top_H[None, :]) for l in logits]
   total_H = sum(jnp.sum(x, axis=0) for x in p)
   a = [x / total_H[None, :] for x in p]
-  for (_, kmask, _, rows), a_KxH in zip(segs, a):
+  for (kmask, rows), a_KxH in zip(segs, a):
     plgpu.store(a_ref.at[rows[:, None], h_H[None, :]], a_KxH.astype(a_ref.dtype),
                 mask=kmask[:, None] & hmask_H[None, :])
-  for c in chunks:
-    ch_C = c * C + jnp.arange(C)
-    ebar_HxC = sum(_dot(a_KxH.astype(e_refs[i].dtype), edges(i, c), 0, 0) for i, a_KxH in enumerate(a))
-    plgpu.store(ebar_ref.at[row_H[:, None], ch_C[None, :]], ebar_HxC.astype(ebar_ref.dtype),
-                mask=hmask_H[:, None] & (ch_C < E)[None, :])
+  return a
 
 
 def segments(e, bias_NxKxH) -> tuple:

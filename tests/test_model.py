@@ -17,7 +17,7 @@ from trojax.model.presets import NOMINAL
 from trojax.sample import Grasps, denoise
 
 from hands import random_configs
-from kernels import edge_softmax
+from kernels import edge_mlp_softmax, edge_softmax
 
 ONE_LINK_URDF = """<robot name="paddle">
  <link name="palm"><collision><geometry><box size="0.08 0.1 0.02"/></geometry></collision></link>
@@ -143,12 +143,16 @@ def test_padded_links_change_no_real_output(tiny, scene_nodes, hand):
   assert np.all(np.asarray(out)[pad] == 0)
 
 
-@pytest.mark.parametrize("mode,kernel", [("dense", None), ("fused", "reference"), ("fused", "interpret")])
+@pytest.mark.parametrize("mode,kernel", [("dense", None), ("fused", "reference"), ("fused", "interpret"),
+                                         ("folded", None), ("fused_mlp", "reference"), ("fused_mlp", "interpret")])
 def test_edge_attention_orders_agree(mode, kernel, tiny, scene_nodes, hand, monkeypatch):
-  """Every evaluation order is the factored one's function; "fused" with the Pallas kernel
-  emulated (interpret) checks its wiring into the model: padded links, both blocks, vmap."""
+  """Every evaluation order is the factored one's function; "fused" and "fused_mlp" with their
+  Pallas kernels emulated (interpret) check the wiring into the model: padded links, both blocks,
+  the scene's two edge kinds with their own folded weights, vmap. The edge MLPs' biases are
+  jiggled off zero, so the folded key and value shifts are checked too."""
   if kernel:
     monkeypatch.setattr(edge_softmax, "implementation", lambda: kernel)
+    monkeypatch.setattr(edge_mlp_softmax, "implementation", lambda: kernel)
   scene, frame = scene_nodes
   links = graph.link_inputs(hand.features)
   x = jax.random.normal(jax.random.key(5), (2, 25, 9), jnp.float32)
@@ -158,9 +162,13 @@ def test_edge_attention_orders_agree(mode, kernel, tiny, scene_nodes, hand, monk
   assert float(jnp.abs(outs[0]).max()) > 1e-2  # the jiggled blocks are not the identity
 
 
-def test_fused_edge_attention_gradient_is_the_factored_one(tiny, scene_nodes, hand, monkeypatch):
-  """Training through "fused" (the kernel's custom VJP) gives the factored order's gradient."""
+@pytest.mark.parametrize("mode", ["fused", "folded", "fused_mlp"])
+def test_edge_attention_gradient_is_the_factored_one(mode, tiny, scene_nodes, hand, monkeypatch):
+  """Training through "fused" or "fused_mlp" (the kernels' custom VJPs) or through the folded
+  weights gives the factored order's gradient, for every parameter (the edge MLPs' last layers
+  reach the loss only through fold_layers in the folded orders)."""
   monkeypatch.setattr(edge_softmax, "implementation", lambda: "interpret")
+  monkeypatch.setattr(edge_mlp_softmax, "implementation", lambda: "interpret")
   scene, frame = scene_nodes
   links = graph.link_inputs(hand.features)
   x = jax.random.normal(jax.random.key(6), (25, 9), jnp.float32)
@@ -168,7 +176,7 @@ def test_fused_edge_attention_gradient_is_the_factored_one(tiny, scene_nodes, ha
     cfg = f32(tiny.config, edge_attention=mode).denoiser
     loss = lambda p: jnp.sum(denoiser.apply(p, cfg, x, 100, links, scene, frame.scale) ** 2)
     return jax.jit(jax.grad(loss))(tiny.denoiser)
-  for a, b in zip(jax.tree.leaves(grad("factored")), jax.tree.leaves(grad("fused"))):
+  for a, b in zip(jax.tree.leaves(grad("factored")), jax.tree.leaves(grad(mode))):
     np.testing.assert_allclose(a, b, atol=1e-5 * max(1.0, float(jnp.abs(a).max())))
 
 
@@ -368,23 +376,27 @@ def test_sample_end_to_end(tiny, hand):
 
 def test_sample_evaluation_order(tiny, hand, monkeypatch):
   """`edge_attention` and `unroll` change how the denoiser is evaluated, not what it computes: on
-  a GPU the default is "fused" (here the Pallas kernel emulated) with the layer loop unrolled,
-  elsewhere the model's own order and loop."""
+  a GPU the default is GPU_ORDER (here its Pallas kernel emulated) with the layer loop unrolled,
+  elsewhere "folded" with the model's own loop."""
   sample_lib = importlib.import_module("trojax.sample")  # the module (trojax.sample is the function)
   s = table_scene()
   assert tiny.config.denoiser.scan_layers
   factored, _ = denoise(tiny, s, hand, num_grasps=2, key=jax.random.key(3), edge_attention="factored",
                         unroll=False)
-  assert sample_lib._evaluated_as(tiny, None, None) is tiny  # the CPU: the stored order and loop
+  on_cpu = sample_lib._evaluated_as(tiny, None, None).config.denoiser
+  assert on_cpu.edge_attention == "folded" and on_cpu.scan_layers  # the CPU: folded, the stored loop
   assert not sample_lib._evaluated_as(tiny, None, True).config.denoiser.scan_layers
+  folded, mask = denoise(tiny, s, hand, num_grasps=2, key=jax.random.key(3))
+  m = np.asarray(mask)
+  np.testing.assert_allclose(np.asarray(folded)[:, m], np.asarray(factored)[:, m], atol=1e-4)
   monkeypatch.setattr(sample_lib, "_on_gpu", lambda: True)
   monkeypatch.setattr(edge_softmax, "implementation", lambda: "interpret")
+  monkeypatch.setattr(edge_mlp_softmax, "implementation", lambda: "interpret")
   on_gpu = sample_lib._evaluated_as(tiny, None, None).config.denoiser
-  assert on_gpu.edge_attention == "fused" and not on_gpu.scan_layers
+  assert on_gpu.edge_attention == sample_lib.GPU_ORDER and not on_gpu.scan_layers
   assert sample_lib._evaluated_as(tiny, None, False).config.denoiser.scan_layers  # asked for: kept
-  fused, mask = denoise(tiny, s, hand, num_grasps=2, key=jax.random.key(3))
-  m = np.asarray(mask)
-  np.testing.assert_allclose(np.asarray(fused)[:, m], np.asarray(factored)[:, m], atol=1e-4)
+  kernel, _ = denoise(tiny, s, hand, num_grasps=2, key=jax.random.key(3))
+  np.testing.assert_allclose(np.asarray(kernel)[:, m], np.asarray(factored)[:, m], atol=1e-4)
   assert float(np.abs(np.asarray(factored)[:, m, :3, 3]).max()) > 1e-3  # not an empty comparison
   dense = dataclasses.replace(tiny, config=dataclasses.replace(
       tiny.config, denoiser=dataclasses.replace(tiny.config.denoiser, edge_attention="dense")))
@@ -405,15 +417,16 @@ def test_sample_rejects_bad_inputs(tiny, hand):
     trojax.sample(tiny, s, hand, num_grasps=0, key=jax.random.key(0))
 
 
-@pytest.mark.parametrize("mode", ["factored", "dense"])
+@pytest.mark.parametrize("mode", ["factored", "dense", "folded"])
 def test_flop_count_matches_xla(mode, tiny, scene_nodes, hand):
-  """The analytic count the benchmark reports agrees with XLA's (layer loop unrolled)."""
+  """The analytic count the benchmark reports agrees with XLA's (layer loop unrolled); the
+  folded order's weight products (once a call) are counted apart."""
   scene, frame = scene_nodes
   links = graph.link_inputs(hand.features)
   cfg = dataclasses.replace(tiny.config.denoiser, edge_attention=mode, scan_layers=False)
   x = jnp.zeros((25, 9), jnp.float32)
   flops = _xla_flops(lambda p, x: denoiser.apply(p, cfg, x, 5, links, scene, frame.scale), tiny.denoiser, x)
-  assert abs(flops / denoiser.flops(cfg) - 1) < 0.1
+  assert abs(flops / (denoiser.flops(cfg) + denoiser.fold_flops(cfg)) - 1) < 0.1
 
 
 def _xla_flops(fn, *args):

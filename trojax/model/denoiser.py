@@ -18,8 +18,13 @@ three (training, where each graph has its own timestep).
 queries ((W_ek^T q) . e and (sum_k a_lk e_lk) W_ev): per edge it costs H*E multiply-adds instead of
 2*E*D. "dense" forms the per-edge (G,K,H,d) offsets explicitly. "fused" is the factored order
 with the logits, softmax and edge mean in one Pallas kernel on a GPU (kernels/edge_softmax.py:
-one HBM pass over a block's edges instead of two; the jnp reference elsewhere). All share
-parameters; tests check they agree.
+one HBM pass over a block's edges instead of two; the jnp reference elsewhere). "folded" moves
+the edge MLPs' last layer, which is linear, into the attention's edge projections (W2 W_ek,
+W2 W_ev, per edge kind) and its bias into the keys and values: attention then runs on the MLP's
+hidden layer, and the per-edge (E x E) matmul, the largest of the edges' work, is gone.
+"fused_mlp" is the folded order with that hidden layer made on chip from the 10 raw edge
+numbers, inside the attention kernel (kernels/edge_mlp_softmax.py), so no edge tensor passes
+through HBM. All share parameters; tests check they agree.
 
 Padded links are masked as attention keys and their outputs are zeroed, so they change no real
 output. `footprint=False` drops F_pos and F_kin from the link input (the BPS-only ablation, D.2).
@@ -36,13 +41,15 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from kernels.edge_mlp_softmax import edge_mlp_softmax
 from kernels.edge_softmax import edge_softmax
 from trojax.errors import TrojaxError
 from trojax.model import graph, nn
 from trojax.model.representation import REP_DIM
 
 NUM_POS, NUM_KIN = 7, 8
-EDGE_ATTENTION = ("factored", "dense", "fused")
+EDGE_ATTENTION = ("factored", "dense", "fused", "folded", "fused_mlp")
+FOLDED = ("folded", "fused_mlp")  # orders that fold the edge MLPs' last layer into the attention
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,7 +64,7 @@ class DenoiserConfig:
   token_dim: int = 64  # VQ-VAE token width
   footprint: bool = True  # False: BPS-only link nodes (ablation of supplementary D.2)
   dtype: str = "bfloat16"  # matmul inputs/outputs; norms, softmax and outputs stay float32
-  edge_attention: str = "factored"  # "factored", "dense" or "fused": same function, different cost
+  edge_attention: str = "factored"  # one of EDGE_ATTENTION: the same function, different cost
   scan_layers: bool = True  # False unrolls the layer loop (slower compiles; XLA's cost analysis
                             # counts a scan body once, an unrolled one per layer)
 
@@ -133,6 +140,8 @@ def edge_attention(cfg: DenoiserConfig, q_GxHxd, k_KxHxd, v_KxHxd, e_GxKxE, wk_E
   """
   dt, H = cfg.compute_dtype, cfg.heads
   segs = e_GxKxE if isinstance(e_GxKxE, tuple) else (e_GxKxE,)
+  if cfg.edge_attention in FOLDED:
+    return _folded_attention(cfg, q_GxHxd, k_KxHxd, v_KxHxd, segs, wk_ExD, wv_ExD, mask_K)
   E, d = segs[0].shape[-1], q_GxHxd.shape[-1]
   wk_ExHxd, wv_ExHxd = (w.astype(dt).reshape(E, H, d) for w in (wk_ExD, wv_ExD))
   f32 = jnp.float32
@@ -171,6 +180,68 @@ def _fused_attention(q_GxHxd, k_KxHxd, v_KxHxd, segs, wk_ExHxd, wv_ExHxd, mask_K
   a_GxKxH, ebar_GxHxE = edge_softmax(qe_GxHxE, bias_GxKxH, segs, 1.0 / math.sqrt(d))
   return (jnp.einsum("lkh,khd->lhd", a_GxKxH.astype(dt), v_KxHxd) +
           jnp.einsum("lhe,ehd->lhd", ebar_GxHxE, wv_ExHxd))
+
+
+class RawEdges(NamedTuple):
+  """One edge kind as "fused_mlp" passes it to its kernel: the raw (G,K,10) edge vectors and
+  the edge MLP's first layer, w (10,E) and b (E,), from which the kernel makes the hidden layer."""
+
+  r: jax.Array
+  w: jax.Array
+  b: jax.Array
+
+
+def _folded_attention(cfg, q_GxHxd, k_KxHxd, v_KxHxd, segs, wk_SxExD, wv_SxExD, mask_K):
+  """The factored order over the edge MLPs' hidden layer (FOLDED; `fold_layers`): each key
+  segment s has its own folded weights wk[s], wv[s] (its edge kind's W2 W_ek, W2 W_ev), so the
+  query moves onto each kind's hidden channels and each kind's mean edge is projected apart.
+  Segments are hidden-layer arrays ("folded") or RawEdges ("fused_mlp")."""
+  dt, H, d = cfg.compute_dtype, cfg.heads, q_GxHxd.shape[-1]
+  f32 = jnp.float32
+  per_seg = lambda w: w.astype(dt).reshape(len(segs), w.shape[-2], H, d)
+  wk_SxExHxd, wv_SxExHxd = per_seg(wk_SxExD), per_seg(wv_SxExD)
+  qe = tuple(jnp.einsum("lhd,ehd->lhe", q_GxHxd, w) for w in wk_SxExHxd)
+  node_GxKxH = jnp.einsum("lhd,khd->lkh", q_GxHxd, k_KxHxd, preferred_element_type=f32)
+  bias_GxKxH = jnp.where(mask_K[None, :, None], node_GxKxH / math.sqrt(d), -1e30)
+  if cfg.edge_attention == "fused_mlp":
+    a_GxKxH, hbar = edge_mlp_softmax(qe, bias_GxKxH, tuple(x.r for x in segs),
+                                     tuple(x.w for x in segs), tuple(x.b for x in segs), 1.0 / math.sqrt(d))
+  else:
+    edge_GxKxH = jnp.concatenate([jnp.einsum("lhe,lke->lkh", qe_s, x, preferred_element_type=f32)
+                                  for qe_s, x in zip(qe, segs)], axis=1)
+    a_GxKxH = jax.nn.softmax(bias_GxKxH + edge_GxKxH / math.sqrt(d), axis=1)  # masked: -1e30 already
+    starts = [0, *itertools.accumulate(x.shape[1] for x in segs)]
+    hbar = tuple(jnp.einsum("lkh,lke->lhe", a_GxKxH[:, lo:hi].astype(dt), x,
+                            preferred_element_type=f32).astype(dt)
+                 for lo, hi, x in zip(starts, starts[1:], segs))
+  out = jnp.einsum("lkh,khd->lhd", a_GxKxH.astype(dt), v_KxHxd, preferred_element_type=f32)
+  for hbar_s, w in zip(hbar, wv_SxExHxd):  # summed in float32, rounded once
+    out = out + jnp.einsum("lhe,ehd->lhd", hbar_s, w, preferred_element_type=f32)
+  return out.astype(dt)
+
+
+def fold_layers(p: dict) -> dict:
+  """p["layers"] for the FOLDED orders. An edge kind's MLP ends in a linear layer, e = h W2 + b2,
+  so e W_ek = h (W2 W_ek) + b2 W_ek: each block's edge weights become W2 W_ek and W2 W_ev, stacked
+  (S,E,D) over the edge kinds it reads (scene: object, environment; robot: links), and b2 W_ek,
+  b2 W_ev shift that kind's keys and values. The robot block's shift is the same for every key,
+  so it joins the k and v biases; the scene block's is per kind ("shift", (S,D) each), which
+  `shared` adds to the scene keys and values. Float32, as the parameters are; `shared` calls it
+  once a call (sampling) or a step (training)."""
+  hi = jax.lax.Precision.HIGHEST
+
+  def block(bp: dict, kinds: tuple) -> dict:
+    w2_SxExE = jnp.stack([p[k][-1]["w"] for k in kinds])
+    b2_SxE = jnp.stack([p[k][-1]["b"] for k in kinds])
+    out = dict(bp, **{n: {"w": jnp.einsum("sie,ed->sid", w2_SxExE, bp[n]["w"], precision=hi)}
+                      for n in ("ek", "ev")})
+    shift = {kv: jnp.einsum("se,ed->sd", b2_SxE, bp[n]["w"], precision=hi) for kv, n in (("k", "ek"), ("v", "ev"))}
+    if len(kinds) == 1:
+      return dict(out, **{kv: {"w": bp[kv]["w"], "b": bp[kv]["b"] + shift[kv][0]} for kv in shift})
+    return dict(out, shift=shift)
+
+  return jax.vmap(lambda lp: {"scene": block(lp["scene"], ("edge_or", "edge_er")),
+                              "rr": block(lp["rr"], ("edge_rr",))})(p["layers"])
 
 
 def _modulate(h_GxD, shift_D, scale_D):
@@ -216,23 +287,35 @@ def scene_tokens(p: dict, cfg: DenoiserConfig, scene: graph.SceneNodes):
 def edge_features(p: dict, cfg: DenoiserConfig, x_Gx9, scene: graph.SceneNodes):
   """RR (G,G,E) and scene edge features in the compute dtype; the scene's as the key segments
   ((G,P,E) object, (G,E_env,E) environment) that edge_attention takes, in the scene tokens'
-  order."""
+  order. The FOLDED orders take each kind as a one-segment tuple of the MLP's hidden layer
+  ("folded") or of its RawEdges ("fused_mlp"), since their edge weights are per kind."""
   dt = cfg.compute_dtype
-  rr, orr, er = graph.edges(x_Gx9, scene)
-  return nn.mlp(p["edge_rr"], rr, dt), (nn.mlp(p["edge_or"], orr, dt), nn.mlp(p["edge_er"], er, dt))
+  kinds = tuple(zip(("edge_rr", "edge_or", "edge_er"), graph.edges(x_Gx9, scene)))
+  if cfg.edge_attention == "fused_mlp":
+    if any(len(p[k]) != 2 for k, _ in kinds):
+      raise TrojaxError("edge_attention 'fused_mlp' needs two-layer edge MLPs")
+    rr, orr, er = (RawEdges(r, p[k][0]["w"], p[k][0]["b"]) for k, r in kinds)
+    return (rr,), (orr, er)
+  if cfg.edge_attention in FOLDED:
+    rr, orr, er = (nn.mlp(p[k][:-1], r, dt, final_activation=True) for k, r in kinds)
+    return (rr,), (orr, er)
+  rr, orr, er = (nn.mlp(p[k], r, dt) for k, r in kinds)
+  return rr, (orr, er)
 
 
 class Shared(NamedTuple):
   """What a graph's denoising steps share: nothing in it depends on the noisy poses or the step.
 
   `scene_kv`: each layer's scene-block keys and values, ((layers,K,H,d), (layers,K,H,d)) in the
-  compute dtype; `geo`: the links' embedded geometry (G, link_embed_dim) float32.
+  compute dtype; `geo`: the links' embedded geometry (G, link_embed_dim) float32; `layers`: the
+  layer weights in the form the evaluation order reads (`fold_layers` for the FOLDED orders).
   """
 
   scene_kv: tuple
   geo: jax.Array
   links: graph.LinkInputs
   scene: graph.SceneNodes
+  layers: dict
 
 
 def shared(p: dict, cfg: DenoiserConfig, links: graph.LinkInputs, scene: graph.SceneNodes,
@@ -241,10 +324,20 @@ def shared(p: dict, cfg: DenoiserConfig, links: graph.LinkInputs, scene: graph.S
   (`representation.Frame.scale`). DDIM computes it once a call, not once a step."""
   dt, H = cfg.compute_dtype, cfg.heads
   s_KxD = scene_tokens(p, cfg, scene)
-  heads = lambda w: nn.dense(w, s_KxD, dt).reshape(s_KxD.shape[0], H, cfg.dim // H)
-  kv = jax.vmap(lambda lp: (heads(lp["scene"]["k"]), heads(lp["scene"]["v"])))(p["layers"])
+  (K, D), P = s_KxD.shape, scene.obj_centre.shape[0]
+  layers = fold_layers(p) if cfg.edge_attention in FOLDED else p["layers"]
+
+  def heads(bp: dict, name: str):
+    y_KxD = nn.dense(bp[name], s_KxD, dt)
+    if "shift" in bp:  # the folded edge bias of each kind: object rows, then environment rows
+      s_2xD = bp["shift"][name]
+      y_KxD = y_KxD + jnp.concatenate([jnp.broadcast_to(s_2xD[0], (P, D)),
+                                       jnp.broadcast_to(s_2xD[1], (K - P, D))]).astype(dt)
+    return y_KxD.reshape(K, H, D // H)
+
+  kv = jax.vmap(lambda lp: (heads(lp["scene"], "k"), heads(lp["scene"], "v")))(layers)
   geo = nn.mlp(p["link_geom"], graph.link_geometry(links, scale), dt, final_activation=True)
-  return Shared(kv, geo.astype(jnp.float32), links, scene)
+  return Shared(kv, geo.astype(jnp.float32), links, scene, layers)
 
 
 def conditioning(p: dict, cfg: DenoiserConfig, t) -> dict:
@@ -269,7 +362,7 @@ def apply_shared(p: dict, cfg: DenoiserConfig, x_Gx9, cond: dict, sh: Shared):
     h = block(lp["scene"], cfg, h, mod[0], (k, v), e_scene, all_K)
     return block(lp["rr"], cfg, h, mod[1], None, e_rr, sh.links.mask), None
 
-  xs = (p["layers"], *sh.scene_kv, cond["blocks"])
+  xs = (sh.layers, *sh.scene_kv, cond["blocks"])
   h_GxD, _ = jax.lax.scan(layer, h_GxD, xs, unroll=not cfg.scan_layers)
   hn_GxD = _modulate(h_GxD, *cond["final"])
   eps = jnp.concatenate([nn.mlp(p["pos_head"], hn_GxD, cfg.compute_dtype),
@@ -303,16 +396,28 @@ def flops(cfg: DenoiserConfig, *, links: int = 25, scene_nodes: int = 50,
   scene = (mm(K, 3 + 1 + cfg.token_dim, D) + cfg.layers * 2 * mm(K, D, D) +
            mm(G, graph.LINK_GEOMETRY_DIM, cfg.link_embed_dim, cfg.link_embed_dim))
   time = mm(1, D, D, D) + cfg.layers * 2 * mm(1, D, 6 * D) + mm(1, D, 2 * D)
-  total = mm(G, _link_in_dim(cfg), D) + mm(G * G + G * K, graph.EDGE_DIM, E, E)
+  folded = cfg.edge_attention in FOLDED  # the edge MLPs' last layer is in the weights instead
+  edge_mlp = (graph.EDGE_DIM, E) if folded else (graph.EDGE_DIM, E, E)
+  total = mm(G, _link_in_dim(cfg), D) + mm(G * G + G * K, *edge_mlp)
 
-  def attention(keys, project_keys=True):
+  def attention(keys, kinds, project_keys=True):
     node = mm(G, D, D) * 2 + (mm(keys, D, D) * 2 if project_keys else 0) + mm(G, D, F, D)
     if cfg.edge_attention == "dense":
       edge = 2 * mm(G * keys, E, D) + 2 * 2 * G * keys * D
-    else:
-      edge = 2 * mm(G, E, D) + 2 * 2 * G * keys * D + 2 * 2 * G * keys * H * E
+    else:  # the query onto the edge channels and the mean edge back, once per edge kind if folded
+      edge = 2 * (kinds if folded else 1) * mm(G, E, D) + 2 * 2 * G * keys * D + 2 * 2 * G * keys * H * E
     return node + edge
 
-  total += cfg.layers * (attention(K, project_keys=False) + attention(G))
+  total += cfg.layers * (attention(K, 2, project_keys=False) + attention(G, 1))
   total += mm(G, D, *cfg.out_dims, 3) + mm(G, D, *cfg.out_dims, 6)
   return total + scene / graphs_per_scene + time / graphs_per_timestep
+
+
+def fold_flops(cfg: DenoiserConfig) -> float:
+  """FLOPs of `fold_layers` (the FOLDED orders' weight products), 0 for the others. Once a
+  sampling call, not once a graph forward, so `flops` leaves it out: a forward's count stays
+  what every forward must do."""
+  if cfg.edge_attention not in FOLDED:
+    return 0.0
+  E, D = cfg.edge_dim, cfg.dim
+  return cfg.layers * 3 * 2 * (2 * E * E * D + 2 * E * D)  # 3 edge kinds x (W_ek, W_ev)
