@@ -12,13 +12,16 @@ switches to orientation-conditioned sampling (REFERENCE.md §3): the palm's +z i
 direction (docs/HANDS.md).
 
 `edge_attention` picks the denoiser's evaluation order for the call (the same function on the same
-parameters, kernels/edge_softmax.py): None runs "fused" on a GPU for a model stored as "factored":
-the Triton kernel sampled 10M 1.14x faster (H100 and H200) and 0.2B 1.01-1.12x (two H200s), never
-slower (docs/BENCHMARKS.md, 2026-12-23). Training keeps "factored": the kernel's backward recomputes
-the reference. `unroll` does the same for the denoiser's layer loop: None unrolls it on a GPU
-(whatever the model's `scan_layers`), where one scene x 16 grasps ran 1.05x (0.2B) and 1.10x (10M)
-faster on an H200 (2026-12-24): a scanned loop slices and casts each layer's weights in every DDIM
-step. Elsewhere the model's own `scan_layers` stands (on the CPU unrolling made 10M slower).
+parameters, trojax/model/denoiser.py): None runs GPU_ORDER on a GPU for a model stored as
+"factored" or "folded": "fused" (kernels/edge_softmax.py) sampled 10M 1.14x faster than "factored"
+(H100 and H200) and 0.2B 1.01-1.12x (two H200s), never slower (docs/BENCHMARKS.md, 2026-12-23).
+Elsewhere it runs "folded" (the edge MLPs' last layer folded into the attention weights): on the
+CPU here one scene x 16 grasps' diffusion took 332 ms against 385 factored for the tiny model,
+2.22 s against 2.60 s for 10M (interleaved medians, 2026-12-24). Training keeps the model's order.
+`unroll` does the same for the denoiser's layer loop: None unrolls it on a GPU (whatever the
+model's `scan_layers`), where one scene x 16 grasps ran 1.05x (0.2B) and 1.10x (10M) faster on an
+H200 (2026-12-24): a scanned loop slices and casts each layer's weights in every DDIM step.
+Elsewhere the model's own `scan_layers` stands (on the CPU unrolling made 10M slower).
 
 Note: `trojax.sample` is this function (re-exported); the module is `trojax.sample` too, so
 import helpers with `from trojax.sample import Grasps, denoise`.
@@ -204,12 +207,17 @@ def _on_gpu() -> bool:
   return jax.default_backend() == "gpu"
 
 
+GPU_ORDER = "fused"  # a factored or folded model's default order on a GPU (module docstring)
+
+
 def _evaluated_as(params: Params, edge_attention: str | None, unroll: bool | None) -> Params:
   """params whose denoiser runs in `edge_attention` order, its layer loop unrolled or scanned as
   `unroll` says (None: the module docstring's defaults)."""
   own, gpu = params.config.denoiser, _on_gpu()
   if edge_attention is None:
-    edge_attention = "fused" if own.edge_attention == "factored" and gpu else own.edge_attention
+    edge_attention = own.edge_attention
+    if own.edge_attention in ("factored", "folded"):  # what training stores; the same function
+      edge_attention = GPU_ORDER if gpu else "folded"
   if edge_attention not in EDGE_ATTENTION:
     raise TrojaxError(f"edge_attention must be None or one of {EDGE_ATTENTION}, got {edge_attention!r}")
   if unroll is not None and not isinstance(unroll, bool):
