@@ -18,11 +18,15 @@ PEAK = 790e12  # bf16 FLOP/s measured on the H100/H200 here: utilisation's denom
 
 def train_flops_per_sample(model_cfg) -> float:
   """Model FLOPs of one training sample: one graph at N_t noise levels, N_t forwards that share
-  its scene (`denoiser.flops`), forward + backward ~ 3 forwards."""
+  its scene (`denoiser.flops` of the folded order, the cheapest, whatever order runs; before
+  2026-12-24 the factored count), forward + backward ~ 3 forwards."""
+  import dataclasses
+
   from trojax.model import denoiser
 
   n_t = model_cfg.diffusion.num_t
-  return 3 * n_t * denoiser.flops(model_cfg.denoiser, graphs_per_scene=n_t)
+  folded = dataclasses.replace(model_cfg.denoiser, edge_attention="folded")
+  return 3 * n_t * denoiser.flops(folded, graphs_per_scene=n_t)
 
 
 def add_layer_loop(parser) -> None:

@@ -17,6 +17,14 @@ the time of any schedule that keeps them in HBM, whatever the FLOPs; the model F
 - `recompute`: a kernel that makes the edges from the 10 raw edge features inside each block and
   never stores them; no edge bytes, but every block redoes its edges' MLP, FLOPs the model count
   does not credit.
+- `folded`: the edge MLPs' last layer folded into the attention weights (denoiser.fold_layers),
+  as XLA runs it: the hidden layer written once, read twice a block.
+- `fused_mlp`: the folded order with kernels/edge_mlp_softmax, which makes the hidden layer from
+  the raw edges in each block: no edge bytes, and what each block redoes is only the first
+  (10 -> E) layer.
+
+The model FLOPs are the folded order's (the cheapest, as bench_sample counts them since
+2026-12-24), so every schedule is charged for the same work.
 
 Only the edges are counted: node activations, weights and kernel launches add to the time, so
 each ceiling is an upper bound on the fraction of peak. Bandwidths are the parts' nominal HBM
@@ -44,9 +52,9 @@ HBM = {"H100": 3.35e12, "H200": 4.8e12}  # bytes/s, nominal
 class Roofline:
   preset: str
   model_flops: float  # one graph forward
-  edge_mlp_flops: float  # the edge MLPs' share of it
+  edge_mlp_flops: float  # the unfolded edge MLPs' FLOPs
   edge_bytes: dict  # schedule -> bytes of edge features through HBM, one graph forward
-  extra_flops: dict  # schedule -> FLOPs done beyond the model count
+  extra_flops: dict  # schedule -> FLOPs done beyond the (folded) model count
 
   def ceiling(self, schedule: str, hbm: float) -> float:
     """Upper bound on the achieved fraction of PEAK (model FLOPs over the larger of the memory
@@ -57,19 +65,21 @@ class Roofline:
 
 
 def roofline(name: str, grasps: int) -> Roofline:
-  cfg = model.preset(name).denoiser
+  cfg = dataclasses.replace(model.preset(name).denoiser, edge_attention="folded")
   G, K, E, L = LINKS, SCENE_NODES, cfg.edge_dim, cfg.layers
   edges = G * G + G * K
   vector = E * BF16
-  mlp_flops = 2 * edges * (graph.EDGE_DIM * E + E * E)  # denoiser.init's edge MLPs: 10 -> E -> E
+  first = 2 * edges * graph.EDGE_DIM * E  # denoiser.init's edge MLPs: 10 -> E -> E
+  mlp_flops = first + 2 * edges * E * E
   uses = L * edges  # each scene edge in L scene blocks, each link-link edge in L robot blocks
   return Roofline(
       name, denoiser.flops(cfg, links=G, scene_nodes=K, graphs_per_scene=grasps,
                            graphs_per_timestep=grasps),
       mlp_flops,
       {"xla": edges * vector * 3 + 2 * uses * vector, "one pass": edges * vector + uses * vector,
-       "recompute": 0.0},
-      {"xla": 0.0, "one pass": 0.0, "recompute": (L - 1) * mlp_flops})
+       "recompute": 0.0, "folded": edges * vector + 2 * uses * vector, "fused_mlp": 0.0},
+      {"xla": mlp_flops - first, "one pass": mlp_flops - first, "recompute": L * mlp_flops - first,
+       "folded": 0.0, "fused_mlp": (L - 1) * first})
 
 
 def main(argv=None) -> None:
@@ -77,11 +87,11 @@ def main(argv=None) -> None:
   p.add_argument("--presets", nargs="+", default=["10M", "50M", "0.2B", "1B"])
   p.add_argument("--grasps", type=int, default=256, help="graphs a scene (shares the scene's work)")
   args = p.parse_args(argv)
-  schedules = ("xla", "one pass", "recompute")
+  schedules = ("xla", "one pass", "recompute", "folded", "fused_mlp")
   rows = []
   for name in args.presets:
     r = roofline(name, args.grasps)
-    rows.append([name, f"{r.model_flops / 1e9:.3f}", f"{r.edge_mlp_flops / r.model_flops:.0%}",
+    rows.append([name, f"{r.model_flops / 1e9:.3f}", f"{r.edge_mlp_flops / (r.model_flops + r.extra_flops['xla']):.0%}",
                  f"{r.edge_bytes['xla'] / 1e6:.1f}", f"{r.edge_bytes['one pass'] / 1e6:.1f}"] +
                 [f"{r.ceiling(s, hbm):.0%}" for hbm in HBM.values() for s in schedules])
   header = (["preset", "GFLOP/graph", "edge MLP share", "edge MB (xla)", "edge MB (one pass)"] +
