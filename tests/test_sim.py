@@ -458,7 +458,7 @@ np.savez(sys.argv[2], **out)
 """
 
 
-def test_two_devices_give_the_one_device_reports(setup, force, tmp_path):
+def test_two_devices_give_the_one_device_reports(setup, tmp_path):
   import subprocess
   import sys
   from pathlib import Path
@@ -475,6 +475,10 @@ def test_two_devices_give_the_one_device_reports(setup, force, tmp_path):
   assert int(out["programs"]) == 1  # devices=2 and jax.devices()[:2] share one runner
   assert float(out["compile_s"]) < 0.5  # the program compile_check made ahead ran
   assert int(out["four_devices"]) == 2 and list(out["shard_rows"]) == [2, 2]  # split, not gathered
+  # Every call below runs 2 grasps a device, so the one-device reference runs batches of 2: XLA's
+  # CPU code for a batch of 2 rounds differently from one of 4, and over the 7 s check that moved
+  # grasp 0's displacement by 1.6e-6 m (of 1.16e-3) on an AMD EPYC (2026-12-24).
+  force = check_grasps(setup["hand"], setup["single"], setup["T"], setup["q"], protocol="force", batch_size=2)
   for name, rows in (("four", [0, 1, 2, 3]), ("odd", [0, 1, 2]), ("five", [0, 1, 2, 3, 0])):
     for f in ("success", "reason", "contacts"):
       np.testing.assert_array_equal(out[f"{name}.{f}"], np.asarray(getattr(force, f))[rows],
