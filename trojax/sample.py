@@ -16,8 +16,8 @@ parameters, trojax/model/denoiser.py): None runs GPU_ORDER on a GPU for a model 
 "factored" or "folded": "fused" (kernels/edge_softmax.py) sampled 10M 1.14x faster than "factored"
 (H100 and H200) and 0.2B 1.01-1.12x (two H200s), never slower (docs/BENCHMARKS.md, 2026-12-23).
 Elsewhere it runs "folded" (the edge MLPs' last layer folded into the attention weights): on the
-CPU here one scene x 16 grasps' diffusion took 332 ms against 385 factored for the tiny model,
-2.22 s against 2.60 s for 10M (interleaved medians, 2026-12-24). Training keeps the model's order.
+CPU here one scene x 16 grasps' diffusion took 162 ms against 190 factored for the tiny model,
+1.41 s against 1.66 s for 10M (experiments/bench_orders.py, interleaved medians, 2026-12-24). Training keeps the model's order.
 `unroll` does the same for the denoiser's layer loop: None unrolls it on a GPU (whatever the
 model's `scan_layers`), where one scene x 16 grasps ran 1.05x (0.2B) and 1.10x (10M) faster on an
 H200 (2026-12-24): a scanned loop slices and casts each layer's weights in every DDIM step.
