@@ -22,32 +22,16 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
-from bench_sample import block, scene  # noqa: E402
+from bench_sample import block, forward_program, scene  # noqa: E402
 
 import trojax  # noqa: E402
 from trojax import model  # noqa: E402
-from trojax.model import denoiser, graph  # noqa: E402
 from trojax.model.denoiser import EDGE_ATTENTION  # noqa: E402
 from trojax.sample import denoise  # noqa: E402
-
-
-def forward_fn(params, hand, grasps: int, order: str):
-  """One DDIM step's forward over `grasps` graphs in `order`, compiled: a no-argument callable."""
-  cfg = params.config
-  s = scene()
-  nodes, frame = jax.jit(lambda v: graph.encode_scene(v, cfg.patches, s.object_points, s.env_points))(params.vqvae)
-  links = graph.link_inputs(hand.features)
-  x = jax.random.normal(jax.random.key(0), (grasps, links.mask.shape[0], 9), jnp.float32)
-  t = jnp.asarray(500, jnp.int32)
-  d = dataclasses.replace(cfg.denoiser, edge_attention=order)
-  f = jax.jit(lambda p, x, t: jax.vmap(lambda xi: denoiser.apply(p, d, xi, t, links, nodes, frame.scale))(x))
-  compiled = f.lower(params.denoiser, x, t).compile()
-  return lambda: block(compiled(params.denoiser, x, t))
 
 
 def ready(grasps):
@@ -88,7 +72,8 @@ def main(argv=None) -> None:
     params = model.init(cfg, key=jax.random.key(0))
     calls = iter(range(1, 1_000_000))
     what = {
-        f"one DDIM step's forward, {G} graphs": lambda o: forward_fn(params, hand, G, o),
+        f"one DDIM step's forward, {G} graphs": lambda o: forward_program(
+            params, dataclasses.replace(cfg.denoiser, edge_attention=o), hand, G)[0],
         f"denoise, 1 scene x {G} grasps": lambda o: lambda: block(denoise(
             params, s, hand, num_grasps=G, key=jax.random.key(next(calls)), edge_attention=o)),
         f"sample with IK, 1 scene x {G} grasps": lambda o: lambda: ready(trojax.sample(

@@ -83,27 +83,31 @@ def xla_flops(compiled) -> float | None:
 
 def model_flops(cfg, grasps_per_scene: int) -> float:
   """Model FLOPs of one graph forward in a DDIM step over a scene's grasps (see the docstring)."""
-  folded = dataclasses.replace(cfg, edge_attention="folded")
-  return denoiser.flops(folded, graphs_per_scene=grasps_per_scene, graphs_per_timestep=grasps_per_scene)
+  return benchlib.model_flops(cfg, graphs_per_scene=grasps_per_scene, graphs_per_timestep=grasps_per_scene)
 
 
-def forward_bench(params, hand, batch: int, repeats: int):
-  """One batched denoiser forward at one timestep: (seconds, XLA FLOPs per graph or None)."""
+def forward_program(params, denoiser_cfg, hand, batch: int):
+  """One DDIM step's batched denoiser forward (t shared) of `batch` random graphs on scene(), as
+  `denoiser_cfg` evaluates it, compiled: (a no-argument call that blocks, the compiled program)."""
   cfg = params.config
   s = scene()
   nodes, frame = jax.jit(lambda v: graph.encode_scene(v, cfg.patches, s.object_points, s.env_points))(params.vqvae)
   links = graph.link_inputs(hand.features)
   x = jax.random.normal(jax.random.key(0), (batch, 25, 9), jnp.float32)
   t = jnp.asarray(500, jnp.int32)  # shared, as in a DDIM step
-  f = jax.jit(lambda p, x, t: jax.vmap(lambda xi: denoiser.apply(p, cfg.denoiser, xi, t, links, nodes,
+  f = jax.jit(lambda p, x, t: jax.vmap(lambda xi: denoiser.apply(p, denoiser_cfg, xi, t, links, nodes,
                                                                  frame.scale))(x))
   compiled = f.lower(params.denoiser, x, t).compile()
+  return lambda: block(compiled(params.denoiser, x, t)), compiled
+
+
+def forward_bench(params, hand, batch: int, repeats: int):
+  """One batched denoiser forward at one timestep: (seconds, XLA FLOPs per graph or None)."""
+  run, _ = forward_program(params, params.config.denoiser, hand, batch)
   # XLA counts a scan body once: count FLOPs on the same forward with the layer loop unrolled.
-  unrolled = dataclasses.replace(cfg.denoiser, scan_layers=False)
-  g = jax.jit(lambda p, x, t: jax.vmap(lambda xi: denoiser.apply(p, unrolled, xi, t, links, nodes,
-                                                                 frame.scale))(x))
-  flops = xla_flops(g.lower(params.denoiser, x, t).compile())
-  sec = benchlib.median_seconds(lambda: block(compiled(params.denoiser, x, t)), repeats=repeats)
+  unrolled = dataclasses.replace(params.config.denoiser, scan_layers=False)
+  flops = xla_flops(forward_program(params, unrolled, hand, batch)[1])
+  sec = benchlib.median_seconds(run, repeats=repeats)
   return sec, None if flops is None else flops / batch
 
 

@@ -16,17 +16,22 @@ ROOT = Path(__file__).resolve().parents[1]
 PEAK = 790e12  # bf16 FLOP/s measured on the H100/H200 here: utilisation's denominator
 
 
-def train_flops_per_sample(model_cfg) -> float:
-  """Model FLOPs of one training sample: one graph at N_t noise levels, N_t forwards that share
-  its scene (`denoiser.flops` of the folded order, the cheapest, whatever order runs; before
-  2026-12-24 the factored count), forward + backward ~ 3 forwards."""
+def model_flops(denoiser_cfg, **kw) -> float:
+  """Model FLOPs of one graph forward, whatever order runs: `denoiser.flops` (its keywords) of the
+  folded order, the cheapest evaluation of the same function, so every order is charged for the
+  same work (before 2026-12-24 the factored count: 1.56x 10M's, 1.25x 0.2B's)."""
   import dataclasses
 
   from trojax.model import denoiser
 
+  return denoiser.flops(dataclasses.replace(denoiser_cfg, edge_attention="folded"), **kw)
+
+
+def train_flops_per_sample(model_cfg) -> float:
+  """Model FLOPs of one training sample: one graph at N_t noise levels, N_t forwards that share
+  its scene (`model_flops`), forward + backward ~ 3 forwards."""
   n_t = model_cfg.diffusion.num_t
-  folded = dataclasses.replace(model_cfg.denoiser, edge_attention="folded")
-  return 3 * n_t * denoiser.flops(folded, graphs_per_scene=n_t)
+  return 3 * n_t * model_flops(model_cfg.denoiser, graphs_per_scene=n_t)
 
 
 def add_layer_loop(parser) -> None:

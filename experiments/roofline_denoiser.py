@@ -42,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import benchlib  # noqa: E402
 
 from trojax import model  # noqa: E402
-from trojax.model import denoiser, graph  # noqa: E402
+from trojax.model import graph  # noqa: E402
 
 LINKS, SCENE_NODES, BF16 = 25, 50, 2
 HBM = {"H100": 3.35e12, "H200": 4.8e12}  # bytes/s, nominal
@@ -65,7 +65,7 @@ class Roofline:
 
 
 def roofline(name: str, grasps: int) -> Roofline:
-  cfg = dataclasses.replace(model.preset(name).denoiser, edge_attention="folded")
+  cfg = model.preset(name).denoiser
   G, K, E, L = LINKS, SCENE_NODES, cfg.edge_dim, cfg.layers
   edges = G * G + G * K
   vector = E * BF16
@@ -73,8 +73,8 @@ def roofline(name: str, grasps: int) -> Roofline:
   mlp_flops = first + 2 * edges * E * E
   uses = L * edges  # each scene edge in L scene blocks, each link-link edge in L robot blocks
   return Roofline(
-      name, denoiser.flops(cfg, links=G, scene_nodes=K, graphs_per_scene=grasps,
-                           graphs_per_timestep=grasps),
+      name, benchlib.model_flops(cfg, links=G, scene_nodes=K, graphs_per_scene=grasps,
+                                 graphs_per_timestep=grasps),
       mlp_flops,
       {"xla": edges * vector * 3 + 2 * uses * vector, "one pass": edges * vector + uses * vector,
        "recompute": 0.0, "folded": edges * vector + 2 * uses * vector, "fused_mlp": 0.0},
