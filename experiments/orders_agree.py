@@ -47,8 +47,11 @@ def outputs(params, order: str, hand, graphs: int):
                                                       s.env_points))(params.vqvae)
   links = graph.link_inputs(hand.features)
   x = jax.random.normal(jax.random.key(0), (graphs, 25, 9), jnp.float32)
-  f = jax.jit(jax.vmap(lambda xi: denoiser.apply(params.denoiser, cfg, xi, 500, links, nodes, frame.scale)))
-  return np.asarray(f(x), np.float64)
+  # The weights go in as arguments: closed over, jit folds them into the program as constants,
+  # which for 0.2B took longer than the whole check (H200, 2026-12-24).
+  f = jax.jit(lambda p, xs, n, scale: jax.vmap(
+      lambda xi: denoiser.apply(p, cfg, xi, 500, links, n, scale))(xs))
+  return np.asarray(f(params.denoiser, x, nodes, frame.scale), np.float64)
 
 
 def main(argv=None) -> None:

@@ -14,7 +14,8 @@ direction (docs/HANDS.md).
 `edge_attention` picks the denoiser's evaluation order for the call (the same function on the same
 parameters, trojax/model/denoiser.py): None runs GPU_ORDER on a GPU for a model stored as
 "factored" or "folded": "fused" (kernels/edge_softmax.py) sampled 10M 1.14x faster than "factored"
-(H100 and H200) and 0.2B 1.01-1.12x (two H200s), never slower (docs/BENCHMARKS.md, 2026-12-23).
+(H100 and H200) and 0.2B 1.01-1.12x (two H200s), never slower (docs/BENCHMARKS.md, 2026-12-23);
+"fused_mlp" was slower than "fused" on an H200, 0.87x for 10M and 0.46x for 0.2B (2026-12-24).
 Elsewhere it runs "folded" (the edge MLPs' last layer folded into the attention weights): on the
 CPU here one scene x 16 grasps' diffusion took 162 ms against 190 factored for the tiny model,
 1.41 s against 1.66 s for 10M (experiments/bench_orders.py, interleaved medians, 2026-12-24). Training keeps the model's order.

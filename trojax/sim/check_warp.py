@@ -44,8 +44,8 @@ MuJoCo nearly every failing grasp has failed by the end of the first pull (pulls
 8 in 100; experiments/early_exit.py, 2026-12-22). One exit there, not one a pull: on a GPU,
 dropping grasps after every pull, five calls, gave 1.11x on Allegro (H100) and 1.00x on Shadow
 (H200) against the 1.4x that the work left predicted, the gap a cost a call (docs/BENCHMARKS.md,
-2026-12-23). This one-exit form is not yet timed on a GPU; `WarpRunner.last_calls` records each
-call's size and seconds.
+2026-12-23). This one-exit form gave 1.22x on Allegro and 1.12x on Shadow at 16,384 grasps
+(H200, 2026-12-24); `WarpRunner.last_calls` records each call's size and seconds.
 
 Several devices (`check_grasps(..., devices=N)`, trojax.sim.devices): each program (the whole
 protocol, and early exit's closed-and-pulled-once and the-other-pulls) runs inside shard_map,
