@@ -20,6 +20,17 @@ order's bf16 matmul rounds it.
 
 `edge_mlp_softmax` runs the kernel on a GPU and `reference` (vmapped) elsewhere; its gradient is
 the reference's.
+
+Measured (one H200, 2026-12-24; docs/BENCHMARKS.md): it agrees with "factored" to 1.0% (10M) and
+1.4% (0.2B) of the largest output in bf16, but it is slower than kernels/edge_softmax.py's
+"fused" order: 10M's forward takes 1.20x fused's time, and 0.2B's 2.31x. So taking the edges off
+HBM did not pay for the work moved on chip. The folded order makes an edge's h once a forward;
+this kernel makes it in every layer's block that reads that kind of edge, `layers` times (4 for
+10M, 8 for 0.2B), and twice there where a row is more than one chunk (0.2B's 768 channels): once
+for the logits, once for the mean. Its first layer is a dot with 10 inputs padded to 16. Per
+query the other dots are (keys x chunk) @ (chunk x heads), with 4 or 12 heads padded to 16.
+Edges belong to (query, key) pairs, so each query's h is its own, and stacking queries cannot
+widen those dots. No profile has split the time among these yet.
 """
 
 from __future__ import annotations
