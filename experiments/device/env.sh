@@ -79,8 +79,9 @@
 # 0.46x for 0.2B, so GPU_ORDER stays "fused"), bench_train_step.py 10M factored/folded (equal,
 # training keeps factored) with bench_sample.py 0.2B fused (312 s), then early_exit.sh Shadow
 # 16,384 (1.12x; .whl, .warp1 and .warp2 in three calls, since .whl + .warp1 are over 64 MiB).
-# Then orders_agree.py 0.2B fused_mlp on a fresh H200 (102 s; agrees to 1.4%). Left: bench_sim.py
-# --impls warp --early-exit --batches 32768 65536 (memory allowing), for issue 4's 10,000; the
+# Then orders_agree.py 0.2B fused_mlp on a fresh H200 (102 s; agrees to 1.4%). Left, for issue
+# 4's 10,000: `HANDS=shadow BATCHES="32768 65536" LIMIT_S=540 bash experiments/device/early_exit.sh`
+# (memory allowing; then allegro), after .whl's call and warp.sh's .warp1 call; the
 # fused_mlp Q:S:C tilings in bench_sample (fused_mlp:1:2, fused_mlp:8:2, fused_mlp:4:2:128), only if
 # some other lever for the edge kernel is wanted; 10M "folded" sampling needs SAMPLE_10M_S >= 400.
 # Sourced by the device jobs: wheels into /tmp/site once per machine, the trojax cache that travels.
