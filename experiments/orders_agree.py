@@ -19,7 +19,6 @@ import sys
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -27,10 +26,9 @@ import benchlib  # noqa: E402
 
 import trojax  # noqa: E402
 from trojax import model  # noqa: E402
-from trojax.model import denoiser, graph  # noqa: E402
 from trojax.model.denoiser import EDGE_ATTENTION  # noqa: E402
 
-from bench_sample import scene  # noqa: E402
+from bench_sample import forward_program  # noqa: E402
 
 
 def jiggled(params, scale: float = 0.02):
@@ -41,17 +39,10 @@ def jiggled(params, scale: float = 0.02):
 
 
 def outputs(params, order: str, hand, graphs: int):
+  """The batched forward of bench_sample's forward row (G random graphs on its scene, timestep
+  500) in `order`, as float64."""
   cfg = dataclasses.replace(params.config.denoiser, edge_attention=order)
-  s = scene()
-  nodes, frame = jax.jit(lambda v: graph.encode_scene(v, params.config.patches, s.object_points,
-                                                      s.env_points))(params.vqvae)
-  links = graph.link_inputs(hand.features)
-  x = jax.random.normal(jax.random.key(0), (graphs, 25, 9), jnp.float32)
-  # The weights go in as arguments: closed over, jit folds them into the program as constants,
-  # which for 0.2B took longer than the whole check (H200, 2026-12-24).
-  f = jax.jit(lambda p, xs, n, scale: jax.vmap(
-      lambda xi: denoiser.apply(p, cfg, xi, 500, links, n, scale))(xs))
-  return np.asarray(f(params.denoiser, x, nodes, frame.scale), np.float64)
+  return np.asarray(forward_program(params, cfg, hand, graphs)[0](), np.float64)
 
 
 def main(argv=None) -> None:

@@ -36,6 +36,7 @@ widen those dots. No profile has split the time among these yet.
 from __future__ import annotations
 
 import functools
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -56,22 +57,26 @@ def hidden(r_KxR, w_RxE, b_E, dtype):
   return jax.nn.silu(z).astype(dtype)
 
 
-def reference(qe, bias_KxH, r, w, b, scale: float = 1.0):
-  """One query. qe: a tuple of (H,E) folded queries, one per edge kind (key segment); r, w, b:
-  each segment's (K_s,R) raw edges and its MLP's first layer (R,E), (E,). Returns a (K,H) float32
-  (softmax over all keys of bias + scale sum_s qe_s . h_s) and a tuple of (H,E) hbar_s in qe's dtype."""
+def attend(qe, bias_KxH, h, scale: float = 1.0):
+  """One query over hidden edges already made. qe: a tuple of (H,E) folded queries, one per edge
+  kind (key segment); h: each segment's (K_s,E) hidden edges. Returns a (K,H) float32 (softmax
+  over all keys of bias + scale sum_s qe_s . h_s) and a tuple of (H,E) hbar_s in qe's dtype. The
+  "folded" order runs this on the hidden layer XLA made (trojax.model.denoiser)."""
   dt = qe[0].dtype
   f32 = jnp.promote_types(dt, jnp.float32)
-  h = [hidden(*x, dt) for x in zip(r, w, b)]
   edge_KxH = jnp.concatenate([jnp.einsum("he,ke->kh", q, x, preferred_element_type=f32)
                               for q, x in zip(qe, h)], axis=0)
   a_KxH = jax.nn.softmax(bias_KxH.astype(f32) + float(scale) * edge_KxH, axis=0)
-  starts = [0]
-  for x in h:
-    starts.append(starts[-1] + x.shape[0])
+  starts = [0, *itertools.accumulate(x.shape[0] for x in h)]
   hbar = tuple(jnp.einsum("kh,ke->he", a_KxH[lo:hi].astype(dt), x, preferred_element_type=f32).astype(dt)
                for lo, hi, x in zip(starts, starts[1:], h))
   return a_KxH, hbar
+
+
+def reference(qe, bias_KxH, r, w, b, scale: float = 1.0):
+  """One query, the kernel's function: `attend` over the hidden edges made from each segment's
+  (K_s,R) raw edges r and its MLP's first layer w (R,E), b (E,)."""
+  return attend(qe, bias_KxH, [hidden(*x, qe[0].dtype) for x in zip(r, w, b)], scale)
 
 
 def shared_bytes(Ks, H: int, E: int, R: int, itemsize: int, stages: int, chunk: int = CHUNK) -> int:

@@ -41,7 +41,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from kernels.edge_mlp_softmax import edge_mlp_softmax
+from kernels.edge_mlp_softmax import attend, edge_mlp_softmax
 from kernels.edge_softmax import edge_softmax
 from trojax.errors import TrojaxError
 from trojax.model import graph, nn
@@ -206,14 +206,8 @@ def _folded_attention(cfg, q_GxHxd, k_KxHxd, v_KxHxd, segs, wk_SxExD, wv_SxExD, 
   if cfg.edge_attention == "fused_mlp":
     a_GxKxH, hbar = edge_mlp_softmax(qe, bias_GxKxH, tuple(x.r for x in segs),
                                      tuple(x.w for x in segs), tuple(x.b for x in segs), 1.0 / math.sqrt(d))
-  else:
-    edge_GxKxH = jnp.concatenate([jnp.einsum("lhe,lke->lkh", qe_s, x, preferred_element_type=f32)
-                                  for qe_s, x in zip(qe, segs)], axis=1)
-    a_GxKxH = jax.nn.softmax(bias_GxKxH + edge_GxKxH / math.sqrt(d), axis=1)  # masked: -1e30 already
-    starts = [0, *itertools.accumulate(x.shape[1] for x in segs)]
-    hbar = tuple(jnp.einsum("lkh,lke->lhe", a_GxKxH[:, lo:hi].astype(dt), x,
-                            preferred_element_type=f32).astype(dt)
-                 for lo, hi, x in zip(starts, starts[1:], segs))
+  else:  # the kernel's own function, on the hidden layer XLA made (masked keys: -1e30 already)
+    a_GxKxH, hbar = jax.vmap(lambda q, bias, h: attend(q, bias, h, 1.0 / math.sqrt(d)))(qe, bias_GxKxH, segs)
   out = jnp.einsum("lkh,khd->lhd", a_GxKxH.astype(dt), v_KxHxd, preferred_element_type=f32)
   for hbar_s, w in zip(hbar, wv_SxExHxd):  # summed in float32, rounded once
     out = out + jnp.einsum("lhe,ehd->lhd", hbar_s, w, preferred_element_type=f32)
