@@ -111,14 +111,19 @@ def bench_one(hand, desc, scene, protocol: str, batch: int, distinct: int, repea
     jax.block_until_ready(rep.success)
     return rep
 
+  # Each call's seconds go to stderr as it ends, so that a run cut by a device call's limit still
+  # says how far it got (2026-12-25: Allegro at 32,768 printed nothing in 340 s).
+  say = lambda what, s: print(f"  {protocol} {batch} grasps, {what}: {s:.2f} s", file=sys.stderr, flush=True)
   t0 = time.perf_counter()
   rep = run()
   first = time.perf_counter() - t0
+  say("first call (compiles)", first)
   times = []
-  for _ in range(repeats):
+  for k in range(repeats):
     t0 = time.perf_counter()
     run()
     times.append(time.perf_counter() - t0)
+    say(f"call {k + 1} of {repeats}", times[-1])
   sec = float(np.median(times))
   return sec, max(first - sec, 0.0), float(np.mean(np.asarray(rep.success))), rep.summary()
 
