@@ -91,28 +91,32 @@ def shorten_phases(phase_s: float, timestep: float) -> int:
   return 7 * int(round(phase_s / timestep))
 
 
+def top_kernels(table: dict, top: int) -> list[tuple[str, float, float]]:
+  """The `top` kernels of one batch's table by µs a step: (name, launches a step, µs a step)."""
+  return [(n, c, us) for n, (c, us) in sorted(table.items(), key=lambda kv: -kv[1][1])[:top]]
+
+
 def rows_for(hand_name: str, batches, walls, tables, top: int, steps: int):
   """The head row per batch, and the `top` kernels by µs a step at the largest batch, with the
-  slope between the smallest and largest batch in ns a world-step."""
+  slope between the smallest and largest batch in ns a world-step ("-" for one batch)."""
   lo, hi = batches[0], batches[-1]
   heads = [[hand_name, b, f"{wall * 1e3 / steps:.3f}", f"{_busy(t) / 1e3:.3f}",
             f"{_busy(t) * steps / (wall * 1e6):.0%}", f"{sum(n for n, _ in t.values()):.0f}",
             f"{b / wall:,.0f}"] for b, wall, t in zip(batches, walls, tables)]
   t_lo, t_hi = tables[0], tables[-1]
   busy_hi = _busy(t_hi)
-  kernels = []
-  for name, (n, us) in sorted(t_hi.items(), key=lambda kv: -kv[1][1])[:top]:
-    us_lo = t_lo.get(name, (0.0, 0.0))[1]
-    kernels.append([hand_name, name, f"{n:.1f}", f"{us_lo:.1f}", f"{us:.1f}", f"{us / busy_hi:.1%}",
-                    f"{(us - us_lo) * 1e3 / (hi - lo):.2f}"])
-  return heads, kernels, (busy_hi - _busy(t_lo)) * 1e3 / (hi - lo)
+  slope = lambda a, b: f"{(b - a) * 1e3 / (hi - lo):.2f}" if hi > lo else "-"
+  kernels = [[hand_name, name, f"{n:.1f}", f"{t_lo.get(name, (0.0, 0.0))[1]:.1f}", f"{us:.1f}",
+              f"{us / busy_hi:.1%}", slope(t_lo.get(name, (0.0, 0.0))[1], us)]
+             for name, n, us in top_kernels(t_hi, top)]
+  return heads, kernels, slope(_busy(t_lo), busy_hi)
 
 
 def main(argv=None) -> None:
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--hands", nargs="+", default=["allegro", "shadow"])
   p.add_argument("--batches", nargs="+", type=int, default=[4096, 16384],
-                 help="two or more batch sizes, ascending: the slope is taken between the first and last")
+                 help="batch sizes, ascending: the slope is taken between the first and last (none for one)")
   p.add_argument("--graph", default="NONE", choices=WARP_GRAPH_MODES, help="SimOptions.warp_graph")
   p.add_argument("--object", default="pybullet_random/000")
   p.add_argument("--distinct", type=int, default=32)
@@ -121,8 +125,8 @@ def main(argv=None) -> None:
                  help="seconds of closing and of each pull, for the profile alone (default: the protocol's 1 s)")
   p.add_argument("--out", type=Path, default=None, help="append the record here instead of docs/BENCHMARKS.md")
   args = p.parse_args(argv)
-  if len(args.batches) < 2 or sorted(set(args.batches)) != args.batches:
-    p.error(f"--batches: two or more distinct sizes in ascending order, got {args.batches}")
+  if sorted(set(args.batches)) != args.batches or min(args.batches) < 1:
+    p.error(f"--batches: distinct positive sizes in ascending order, got {args.batches}")
   opt = SimOptions(cone="elliptic", impratio=10.0, impl="warp", warp_graph=args.graph)
   if args.phase_s is not None and not 0 < args.phase_s <= 1:
     p.error(f"--phase-s: seconds in (0, 1], got {args.phase_s}")
@@ -136,10 +140,13 @@ def main(argv=None) -> None:
       walls.append(wall)
       tables.append(per_step(events, steps))
       print(f"{name} {b}: {wall:.2f} s, {len(events)} kernels", flush=True)
+      # at once, so a run cut by a device call's limit still says where this batch's time went
+      for kernel, n, us in top_kernels(tables[-1], args.top):
+        print(f"  {kernel}: {n:.1f} launches, {us:.1f} us a step", flush=True)
     h, k, slope = rows_for(name, args.batches, walls, tables, args.top, steps)
     heads += h
     kernels += k
-    slopes.append(f"{name} {slope:.2f}")
+    slopes.append(f"{name} {slope}")
     for r in h + k:
       print(r, flush=True)
   lo, hi = args.batches[0], args.batches[-1]

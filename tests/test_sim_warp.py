@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 import trojax
 from trojax.scene import Scene
-from trojax.sim import build_sim, check as check_mod, check_grasps, reference_check_grasps
+from trojax.sim import build_sim, check as check_mod, check_grasps, check_warp, reference_check_grasps
 from trojax.sim.build import SimOptions
 from trojax.sim.check import MAX_DISPLACEMENT, SUCCESS, _mat_to_quat
 from trojax.sim.check_warp import CONTACTS_PER_PAIR, object_in_root, survivor_batch, warp_runner
@@ -80,17 +80,20 @@ def test_survivor_batch_is_the_smallest_allowed_size():
       assert want - alive < min(alive, eighth)  # the padding bound the docstring states
 
 
-def test_early_exit_keeps_every_outcome(setup, warp):
+def test_early_exit_keeps_every_outcome(setup, warp, monkeypatch):
   """Closed and pulled once, failed grasps dropped, then the other five pulls (here the held grasp
   goes on alone, in a smaller batch): the same reasons and contact queries, the held grasp's travel as in one
   uninterrupted program (its state carried over exactly), the failures' travel already past
-  the limit when they were dropped."""
+  the limit when they were dropped. The contact queries here run 3 grasps at a time (a full
+  chunk and a remainder of 1), `warp`'s all 4 at once: chunking must not move a grasp's answer."""
+  monkeypatch.setattr(check_warp, "QUERY_CHUNK", 3)
   early = check_grasps(setup["hand"], setup["single"], setup["T"], setup["q"], protocol="force",
                        batch_size=B, options=SimOptions(impl="warp", early_exit=True))
   for f in ("success", "reason", "contacts"):
     np.testing.assert_array_equal(np.asarray(getattr(early, f)), np.asarray(getattr(warp, f)))
-  np.testing.assert_allclose(np.asarray(early.penetration_object), np.asarray(warp.penetration_object),
-                             atol=1e-7)
+  for f in ("penetration_object", "penetration_env"):
+    np.testing.assert_allclose(np.asarray(getattr(early, f)), np.asarray(getattr(warp, f)), atol=1e-7)
+  assert len(set(np.asarray(warp.contacts).tolist())) > 1  # the grasps' answers differ, so order shows
   ok, got, full = np.asarray(warp.success), np.asarray(early.displacement), np.asarray(warp.displacement)
   assert ok.any() and not ok.all()
   np.testing.assert_allclose(got[ok], full[ok], atol=1e-6)

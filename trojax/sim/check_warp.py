@@ -12,7 +12,11 @@ environment, so its grasps cannot be moved into one frame.
 
 The contact queries (penetration at the grasp, hand geoms touching at the end of closing) run on
 MJX's JAX collision of the same model: MuJoCo Warp keeps contacts in one buffer for all worlds,
-and the two queries per grasp cost nothing beside its 1400 steps.
+and the two queries per grasp cost nothing beside its 1400 steps. They run QUERY_CHUNK grasps at a
+time (lax.map), after the steps: JAX's convex collision needs about 2.4 MB a world of scratch
+(Allegro against bench_sim's mesh, 23 pairs), so vmapped over a whole batch it was the program's
+peak memory, 80 GB at 32,768 grasps, past an H100's (2026-12-25); chunked it is about 2.5 GB at
+any batch.
 
 Capacity: MuJoCo Warp allocates contacts for all worlds at once (`naconmax`, one pool) and
 constraint rows per world (`njmax`). By default both are sized from the model's contact pairs
@@ -78,6 +82,7 @@ from trojax.sim.devices import count, padded, put_split, replicate, sharding, sp
 CONTACTS_PER_PAIR = 4  # contact points MuJoCo Warp may report for one convex pair (multi-contact)
 # What a step reads of the one before (the rest of Data it recomputes): a grasp's state between pulls.
 STATE = ("qpos", "qvel", "act", "qacc_warmstart", "time")
+QUERY_CHUNK = 1024  # grasps a contact query runs at once: its scratch is ~2.4 MB a grasp
 
 
 class Pulled(typing.NamedTuple):
@@ -108,13 +113,29 @@ def warp_runner(sim: Sim, signs, devices: tuple | None = None) -> "WarpRunner":
     mj = mjx.put_model(sim.model)  # the JAX model, for the contact queries
     dj = mjx.make_data(mj)
     mw = _quiet_iteration_caps(mjx.put_model(sim.model, impl="warp", **kw))
-  whole, first, more = _one_grasp(sim, np.asarray(signs), mj)
-  grasp_args = (None, None, None, 0, 0, 0, 0)  # (mw, dw, dj) shared, the grasps batched
+  whole, first, more, queries = _one_grasp(sim, np.asarray(signs), mj)
+  steps_args = (None, None, 0, 0, 0, 0)  # (mw, dw) shared, the grasps batched
 
-  def batched(f, axes=grasp_args):
-    return split(jax.vmap(f, in_axes=axes), devices, tuple(a == 0 for a in axes))
-  return WarpRunner(sim, batched(whole), replicate(mw, devices), replicate(dj, devices), batched(first),
-                    batched(more, (None, None, 0)), devices)
+  def queried(obj_pos, obj_quat, q, qpos_closed, dj):
+    """(pen_obj, pen_env, contacts) (B,) each, QUERY_CHUNK grasps at a time."""
+    return jax.lax.map(lambda a: queries(dj, *a), (obj_pos, obj_quat, q, qpos_closed),
+                       batch_size=QUERY_CHUNK)
+
+  def whole_b(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
+    qpos, travel, qpos_closed = jax.vmap(whole, in_axes=steps_args)(mw, dw, obj_pos, obj_quat,
+                                                                     R_root_world, q)
+    found = queried(obj_pos, obj_quat, q, qpos_closed, dj)
+    return jax.vmap(force_report)(qpos, travel, *found)
+
+  def first_b(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
+    p, qpos_closed = jax.vmap(first, in_axes=steps_args)(mw, dw, obj_pos, obj_quat, R_root_world, q)
+    pen_obj, pen_env, contacts = queried(obj_pos, obj_quat, q, qpos_closed, dj)
+    return p._replace(pen_obj=pen_obj, pen_env=pen_env, contacts=contacts)
+
+  grasps = (False, False, False, True, True, True, True)  # (mw, dw, dj) shared, the grasps split
+  return WarpRunner(sim, split(whole_b, devices, grasps), replicate(mw, devices), replicate(dj, devices),
+                    split(first_b, devices, grasps),
+                    split(jax.vmap(more, in_axes=(None, None, 0)), devices, (False, False, True)), devices)
 
 
 def _quiet_iteration_caps(mw):
@@ -241,11 +262,15 @@ def _put(x: np.ndarray, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
 
 
 def _one_grasp(sim: Sim, signs: np.ndarray, mj):
-  """(whole, first, more), one grasp each (warp_runner vmaps them):
-  whole(mw, dw, dj, obj_pos (3,), obj_quat (4,), R_root_world (3,3), q (J,)) -> GraspReport:
-    closed 1 s, then pulled along the six world axes 1 s each;
-  first(the same) -> Pulled: closed and pulled along +x;
-  more(mw, dw, Pulled) -> Pulled: the first's state pulled the other five times."""
+  """(whole, first, more, queries), one grasp each (warp_runner vmaps the first three and maps
+  the last in chunks):
+  whole(mw, dw, obj_pos (3,), obj_quat (4,), R_root_world (3,3), q (J,)) -> (qpos, travel,
+    qpos after closing): closed 1 s, then pulled along the six world axes 1 s each;
+  first(the same) -> (Pulled, qpos after closing): closed and pulled along +x, the Pulled's
+    queries left at 0;
+  more(mw, dw, Pulled) -> Pulled: the first's state pulled the other five times;
+  queries(dj, obj_pos, obj_quat, q, qpos after closing) -> (pen_obj, pen_env, contacts): the
+    penetrations at the grasp as given and the hand geoms touching the object once closed."""
   from trojax.sim.mjx_import import mjx
 
   dt = sim.options.timestep
@@ -257,6 +282,14 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
   def contacts_at(dj, qpos):
     return mjx.collision(mj, mjx.kinematics(mj, dj.replace(qpos=qpos)))
 
+  def posed(qpos, values, obj_pos, obj_quat):
+    qpos = _qpos(sim, qpos, values)
+    return qpos.at[oq:oq + 3].set(obj_pos).at[oq + 3:oq + 7].set(obj_quat)
+
+  def queries(dj, obj_pos, obj_quat, q, qpos_closed):
+    pen_obj, pen_env = _pair_depths(sim, contacts_at(dj, posed(dj.qpos, q, obj_pos, obj_quat)))
+    return pen_obj, pen_env, _touching_geoms(sim, contacts_at(dj, qpos_closed))
+
   def pull(mw, d, travel, ref, target, R_root_world, f_world):
     def body(carry, _):
       d, travel = carry
@@ -264,40 +297,35 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
       return (d, jnp.maximum(travel, jnp.linalg.norm(d.xipos[obj] - ref))), None
     return jax.lax.scan(body, (d, travel), None, length=n_phase)[0]
 
-  def closed(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
-    """(d after closing and the first pull, Pulled without its state)."""
+  def closed(mw, dw, obj_pos, obj_quat, R_root_world, q):
+    """(d after closing and the first pull, Pulled without its state or queries, qpos after
+    closing)."""
     start, target = protocol_targets(sim.hand, q, signs)
-
-    def posed(qpos, values):
-      qpos = _qpos(sim, qpos, values)
-      return qpos.at[oq:oq + 3].set(obj_pos).at[oq + 3:oq + 7].set(obj_quat)
-
-    pen_obj, pen_env = _pair_depths(sim, contacts_at(dj, posed(dj.qpos, q)))
     zero = jnp.zeros(3, dw.qpos.dtype)
     d, _ = jax.lax.scan(lambda d, _: (step(mw, d, target, zero), None),
-                        dw.replace(qpos=posed(dw.qpos, start)), None, length=n_close)
-    ref = d.xipos[obj]
-    contacts = _touching_geoms(sim, contacts_at(dj, d.qpos))
+                        dw.replace(qpos=posed(dw.qpos, start, obj_pos, obj_quat)), None, length=n_close)
+    ref, qpos_closed = d.xipos[obj], d.qpos
     d, travel = pull(mw, d, jnp.zeros((), dw.qpos.dtype), ref, target, R_root_world,
                      jnp.asarray(pulls[0], dw.qpos.dtype))
-    return d, Pulled((), ref, travel, target, R_root_world, pen_obj, pen_env, contacts)
+    none = jnp.zeros((), dw.qpos.dtype)
+    return d, Pulled((), ref, travel, target, R_root_world, none, none, jnp.zeros((), jnp.int32)), qpos_closed
 
   def the_other_pulls(mw, d, p: Pulled):
     """(d, travel) after pulls 2-6, from d after the first."""
     return jax.lax.scan(lambda c, f: (pull(mw, *c, p.ref, p.target, p.R_root_world, f), None),
                         (d, p.travel), jnp.asarray(pulls[1:], d.qpos.dtype))[0]
 
-  def whole(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
-    d, p = closed(mw, dw, dj, obj_pos, obj_quat, R_root_world, q)
+  def whole(mw, dw, obj_pos, obj_quat, R_root_world, q):
+    d, p, qpos_closed = closed(mw, dw, obj_pos, obj_quat, R_root_world, q)
     d, travel = the_other_pulls(mw, d, p)
-    return force_report(d.qpos, travel, p.pen_obj, p.pen_env, p.contacts)
+    return d.qpos, travel, qpos_closed
 
-  def first(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
-    d, p = closed(mw, dw, dj, obj_pos, obj_quat, R_root_world, q)
-    return p._replace(state=tuple(getattr(d, k) for k in STATE))
+  def first(mw, dw, obj_pos, obj_quat, R_root_world, q):
+    d, p, qpos_closed = closed(mw, dw, obj_pos, obj_quat, R_root_world, q)
+    return p._replace(state=tuple(getattr(d, k) for k in STATE)), qpos_closed
 
   def more(mw, dw, p: Pulled):
     d, travel = the_other_pulls(mw, dw.replace(**dict(zip(STATE, p.state))), p)
     return p._replace(state=tuple(getattr(d, k) for k in STATE), travel=travel)
 
-  return whole, first, more
+  return whole, first, more, queries
