@@ -93,7 +93,7 @@
 # experiments/device/early_exit.sh` (no row came in 340 s, cause unknown; bench_sim now logs each
 # call's seconds), then HANDS=shadow for its early-exit row; then the 13:10 UTC list's other items
 # (sim_profile.sh, the fused_mlp tilings).
-# 2026-12-25 from 10:13 UTC (one H100 at once, 1,272 s; then one refused start, 180 s): .whl,
+# 2026-12-25 from 10:13 UTC (one H100 at once, 1,272 s; then two refused starts, 270 s): .whl,
 # .warp1, sim_profile.sh (cut after Allegro 4,096; profile_sim now prints each batch at once),
 # early_exit.sh at 16,384 and 24,576 for both hands (Allegro 4,091 grasps/s at 24,576 with early
 # exit), Allegro 32,768 (out of memory: the contact queries, chunked since 9e11fc0), bench_sample
