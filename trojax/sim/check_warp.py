@@ -13,10 +13,11 @@ environment, so its grasps cannot be moved into one frame.
 The contact queries (penetration at the grasp, hand geoms touching at the end of closing) run on
 MJX's JAX collision of the same model: MuJoCo Warp keeps contacts in one buffer for all worlds,
 and the two queries per grasp cost nothing beside its 1400 steps. They run QUERY_CHUNK grasps at a
-time (lax.map), after the steps: JAX's convex collision needs about 2.4 MB a world of scratch
-(Allegro against bench_sim's mesh, 23 pairs), so vmapped over a whole batch it was the program's
-peak memory, 80 GB at 32,768 grasps, past an H100's (2026-12-25); chunked it is about 2.5 GB at
-any batch.
+time (lax.map), after the steps: JAX's convex collision needs 2.4-2.6 MB a world of scratch
+(Allegro against bench_sim's mesh, 23 pairs; an H100's allocation, a CPU's plan), so vmapped over
+a whole batch it was the program's peak memory, 80 GB at 32,768 grasps, past an H100's
+(2026-12-25). Chunked, the program's scratch is about 2.7 GB beyond a few KB a world
+(experiments/sim_memory.py).
 
 Capacity: MuJoCo Warp allocates contacts for all worlds at once (`naconmax`, one pool) and
 constraint rows per world (`njmax`). By default both are sized from the model's contact pairs
@@ -307,8 +308,8 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
     ref, qpos_closed = d.xipos[obj], d.qpos
     d, travel = pull(mw, d, jnp.zeros((), dw.qpos.dtype), ref, target, R_root_world,
                      jnp.asarray(pulls[0], dw.qpos.dtype))
-    none = jnp.zeros((), dw.qpos.dtype)
-    return d, Pulled((), ref, travel, target, R_root_world, none, none, jnp.zeros((), jnp.int32)), qpos_closed
+    unset = jnp.zeros((), dw.qpos.dtype)  # the queries, filled in by warp_runner's first_b
+    return d, Pulled((), ref, travel, target, R_root_world, unset, unset, jnp.zeros((), jnp.int32)), qpos_closed
 
   def the_other_pulls(mw, d, p: Pulled):
     """(d, travel) after pulls 2-6, from d after the first."""
