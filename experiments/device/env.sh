@@ -93,12 +93,13 @@
 # experiments/device/early_exit.sh` (no row came in 340 s, cause unknown; bench_sim now logs each
 # call's seconds), then HANDS=shadow for its early-exit row; then the 13:10 UTC list's other items
 # (sim_profile.sh, the fused_mlp tilings).
-# 2026-12-25 from 10:13 UTC (one H100 at once, 1,272 s; then two refused starts, 270 s): .whl,
+# 2026-12-25 from 10:13 UTC (one H100 at once, 1,272 s; two refused starts, 270 s; an H200 for sim_memory): .whl,
 # .warp1, sim_profile.sh (cut after Allegro 4,096; profile_sim now prints each batch at once),
 # early_exit.sh at 16,384 and 24,576 for both hands (Allegro 4,091 grasps/s at 24,576 with early
 # exit), Allegro 32,768 (out of memory: the contact queries, chunked since 9e11fc0), bench_sample
 # 10M and 0.2B fused. Left: after .whl's and .warp1's calls, `HANDS=allegro BATCHES=32768
-# LIMIT_S=330 bash experiments/device/early_exit.sh` (the chunked queries on a GPU), then
+# LIMIT_S=330 bash experiments/device/early_exit.sh` (the chunked queries stepped on a GPU; their
+# memory plan at 32,768 is 2.96 GiB on the H200, sim_memory.py), then
 # `HANDS=allegro BATCHES=16384 PROFILE_S=300 bash experiments/device/sim_profile.sh` (one batch,
 # the kernels of a contact-rich step), then the 13:10 UTC list's fused_mlp tilings.
 # Sourced by the device jobs: wheels into /tmp/site once per machine, the trojax cache that travels.

@@ -16,8 +16,8 @@ and the two queries per grasp cost nothing beside its 1400 steps. They run QUERY
 time (lax.map), after the steps: JAX's convex collision needs 2.4-2.6 MB a world of scratch
 (Allegro against bench_sim's mesh, 23 pairs; an H100's allocation, a CPU's plan), so vmapped over
 a whole batch it was the program's peak memory, 80 GB at 32,768 grasps, past an H100's
-(2026-12-25). Chunked, the program's scratch is about 2.7 GB beyond a few KB a world
-(experiments/sim_memory.py).
+(2026-12-25). Chunked, the program's scratch at 32,768 grasps is 2.96 GiB in an H200's plan,
+against 74.90 (experiments/sim_memory.py).
 
 Capacity: MuJoCo Warp allocates contacts for all worlds at once (`naconmax`, one pool) and
 constraint rows per world (`njmax`). By default both are sized from the model's contact pairs
