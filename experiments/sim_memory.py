@@ -8,7 +8,7 @@ whole check. The Warp Data it steps is small; the scratch was the two contact qu
 collision, vmapped over the batch). check_warp now runs them QUERY_CHUNK grasps at a time. This
 compiles the whole-check program of bench_sim's model (hand + pybullet_random/000 on a table,
 elliptic cones) at each batch size and query chunk and reads XLA's plan for it
-(`memory_analysis()`: arguments, outputs, scratch), beside the bytes of the Warp Data. Chunk 0
+(`memory_analysis()`'s scratch), beside the bytes of the Warp Data (the program's arguments). Chunk 0
 means the whole batch at once, the old program: the baseline, in the same run.
 
 Nothing is stepped, and MuJoCo Warp builds its kernels at the first step, not here. So on a GPU
@@ -35,14 +35,13 @@ from trojax.sim.closing import closing_signs  # noqa: E402
 
 def planned(sim, signs, batch: int, chunk: int) -> dict[str, float]:
   """Bytes of one compiled whole check of `batch` grasps with the queries `chunk` at a time
-  (0: all at once): XLA's arguments, outputs and scratch, and the Warp Data's."""
+  (0: all at once): XLA's scratch, and the Warp Data's (nearly all of the arguments)."""
   check_warp.QUERY_CHUNK = chunk or batch  # read when the program is traced, in compile()
   runner = check_warp.warp_runner(sim, signs)  # a new one: new functions, a new trace
   runner.compile(batch)
   m = runner.compiled[batch].memory_analysis()
   data = sum(x.nbytes for x in jax.tree.leaves(runner._data(batch)))
-  return dict(arguments=m.argument_size_in_bytes, outputs=m.output_size_in_bytes,
-              scratch=m.temp_size_in_bytes, data=data)
+  return dict(scratch=m.temp_size_in_bytes, data=data)
 
 
 def main(argv=None) -> None:
@@ -68,17 +67,17 @@ def main(argv=None) -> None:
         for chunk in args.query_chunks:
           r = planned(sim, signs, b, chunk)
           gb = lambda k: f"{r[k] / 2**30:.2f}"
-          rows.append([name, b, chunk or f"{b} (all)", gb("data"), gb("arguments"), gb("scratch"),
+          rows.append([name, b, chunk or f"{b} (all)", gb("data"), gb("scratch"),
                        f"{r['scratch'] / b / 1e3:,.0f}"])
           print(rows[-1], flush=True)
   finally:
     check_warp.QUERY_CHUNK = default_chunk
-  text = benchlib.table(["hand", "grasps", "query chunk", "Warp Data GiB", "arguments GiB", "scratch GiB",
-                         "scratch KB a grasp"], rows)
+  text = benchlib.table(["hand", "grasps", "query chunk", "Warp Data GiB", "scratch GiB", "scratch KB a grasp"],
+                        rows)
   note = (f"\n\n`python experiments/sim_memory.py --hands {' '.join(args.hands)} --batches "
           f"{' '.join(map(str, args.batches))} --query-chunks {' '.join(map(str, args.query_chunks))}`: "
           f"XLA's plan (memory_analysis) for the compiled whole force check on MuJoCo Warp, nothing run; "
-          f"object {object_name} on a table, elliptic cones. Arguments include the Warp Data.")
+          f"object {object_name} on a table, elliptic cones.")
   benchlib.record(f"Force-check memory, MuJoCo Warp ({benchlib.device_name()})", text + note, out=args.out)
 
 
