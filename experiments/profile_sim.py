@@ -79,6 +79,17 @@ def per_step(events, steps: int) -> dict[str, tuple[float, float]]:
   return {n: (len(ds) / steps, sum(ds) / steps) for n, ds in by.items()}
 
 
+# A kernel MuJoCo Warp launches once a step (the geoms' world poses, in kinematics): its launches
+# count the steps the trace holds. On an H200 (2026-12-25) it showed 0.2 launches a step, with the
+# other once-a-step kernels, so that trace held about a fifth of the steps' kernels.
+ONCE_A_STEP = "warp _geom_local_to_global"
+
+
+def traced_steps(table: dict, steps: int) -> str:
+  """The steps whose kernels the trace holds, counted by ONCE_A_STEP's launches ("-" without it)."""
+  return f"{table[ONCE_A_STEP][0] * steps:.0f} of {steps}" if ONCE_A_STEP in table else "-"
+
+
 def _busy(table: dict) -> float:
   """µs of kernel time a step, all kernels."""
   return sum(us for _, us in table.values())
@@ -102,7 +113,7 @@ def rows_for(hand_name: str, batches, walls, tables, top: int, steps: int):
   lo, hi = batches[0], batches[-1]
   heads = [[hand_name, b, f"{wall * 1e3 / steps:.3f}", f"{_busy(t) / 1e3:.3f}",
             f"{_busy(t) * steps / (wall * 1e6):.0%}", f"{sum(n for n, _ in t.values()):.0f}",
-            f"{b / wall:,.0f}"] for b, wall, t in zip(batches, walls, tables)]
+            f"{b / wall:,.0f}", traced_steps(t, steps)] for b, wall, t in zip(batches, walls, tables)]
   t_lo, t_hi = tables[0], tables[-1]
   busy_hi = _busy(t_hi)
   slope = lambda a, b: f"{(b - a) * 1e3 / (hi - lo):.2f}" if hi > lo else "-"
@@ -139,7 +150,8 @@ def main(argv=None) -> None:
       wall, events = profiled_check(hand, desc, scene, b, args.distinct, opt)
       walls.append(wall)
       tables.append(per_step(events, steps))
-      print(f"{name} {b}: {wall:.2f} s, {len(events)} kernels", flush=True)
+      print(f"{name} {b}: {wall:.2f} s, {len(events)} kernels, steps traced {traced_steps(tables[-1], steps)}",
+            flush=True)
       # at once, so a run cut by a device call's limit still says where this batch's time went
       for kernel, n, us in top_kernels(tables[-1], args.top):
         print(f"  {kernel}: {n:.1f} launches, {us:.1f} us a step", flush=True)
@@ -152,7 +164,7 @@ def main(argv=None) -> None:
   lo, hi = args.batches[0], args.batches[-1]
   text = "\n\n".join([
       benchlib.table(["hand", "grasps", "wall ms a step", "kernel ms a step", "busy", "kernels a step",
-                      "grasps/s (traced)"], heads),
+                      "grasps/s (traced)", "steps traced"], heads),
       benchlib.table(["hand", "kernel", "launches a step", f"µs a step at {lo}", f"µs a step at {hi}",
                       f"share at {hi}", "ns a world-step (slope)"], kernels)])
   phases = "" if args.phase_s is None else f" --phase-s {args.phase_s}"
@@ -161,7 +173,8 @@ def main(argv=None) -> None:
           f"after a compiling one, bench_sim's grasps ({args.distinct} distinct, tiled), object "
           f"{object_name}, elliptic cones (impratio 10), Newton {opt.iterations}/{opt.ls_iterations}, "
           f"{opt.timestep} s, {steps} steps. Busy = summed kernel time over the call's wall "
-          f"time. Slope of all kernels together, ns a world-step: {', '.join(slopes)}.")
+          f"time. Steps traced: {ONCE_A_STEP}'s launches; where fewer than all, read the "
+          f"shares, not the µs. Slope of all kernels together, ns a world-step: {', '.join(slopes)}.")
   benchlib.record(f"Force-check kernel profile, MuJoCo Warp ({benchlib.device_name()})", text + note,
                   out=args.out)
 
