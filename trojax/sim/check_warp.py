@@ -87,16 +87,13 @@ QUERY_CHUNK = 1024  # grasps a contact query runs at once: its scratch is ~2.4 M
 
 
 class Pulled(typing.NamedTuple):
-  """One grasp after some pulls: its state (STATE's arrays) and what its report needs."""
+  """One grasp after some pulls: its state (STATE's arrays) and what the next pulls need."""
 
   state: tuple
   ref: jax.Array  # (3,) the object's centre after closing
   travel: jax.Array  # () largest travel so far, m
   target: jax.Array  # (J,) drive targets
   R_root_world: jax.Array  # (3,3)
-  pen_obj: jax.Array
-  pen_env: jax.Array
-  contacts: jax.Array
 
 
 def warp_runner(sim: Sim, signs, devices: tuple | None = None) -> "WarpRunner":
@@ -129,9 +126,9 @@ def warp_runner(sim: Sim, signs, devices: tuple | None = None) -> "WarpRunner":
     return jax.vmap(force_report)(qpos, travel, *found)
 
   def first_b(mw, dw, dj, obj_pos, obj_quat, R_root_world, q):
+    """(Pulled (B,...), the queries (B,) each): the grasps after closing and pull 1."""
     p, qpos_closed = jax.vmap(first, in_axes=steps_args)(mw, dw, obj_pos, obj_quat, R_root_world, q)
-    pen_obj, pen_env, contacts = queried(obj_pos, obj_quat, q, qpos_closed, dj)
-    return p._replace(pen_obj=pen_obj, pen_env=pen_env, contacts=contacts)
+    return p, queried(obj_pos, obj_quat, q, qpos_closed, dj)
 
   grasps = (False, False, False, True, True, True, True)  # (mw, dw, dj) shared, the grasps split
   return WarpRunner(sim, split(whole_b, devices, grasps), replicate(mw, devices), replicate(dj, devices),
@@ -217,7 +214,8 @@ class WarpRunner:
     one call."""
     B = len(args[0])
     t0 = time.perf_counter()
-    at = jax.device_get(self.first(self.mw, self._data(B), self.dj, *args))  # Pulled of (B,...) arrays
+    # Pulled of (B,...) arrays; the queries (pen_obj, pen_env, contacts) are final already
+    at, found = jax.device_get(self.first(self.mw, self._data(B), self.dj, *args))
     self.last_calls = [(B, time.perf_counter() - t0)]
     alive = np.flatnonzero(at.travel <= MAX_DISPLACEMENT)  # NaN is past it too
     if alive.size:
@@ -229,7 +227,7 @@ class WarpRunner:
       self.last_calls.append((n, time.perf_counter() - t0))
       at = jax.tree.map(lambda x, y: _put(x, alive, y[:alive.size]), at, out)
     qpos = at.state[STATE.index("qpos")]
-    return jax.vmap(force_report)(*map(jnp.asarray, (qpos, at.travel, at.pen_obj, at.pen_env, at.contacts)))
+    return jax.vmap(force_report)(*map(jnp.asarray, (qpos, at.travel, *found)))
 
 
 def object_in_root(sim: Sim, pos: np.ndarray, quat: np.ndarray):
@@ -267,8 +265,7 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
   the last in chunks):
   whole(mw, dw, obj_pos (3,), obj_quat (4,), R_root_world (3,3), q (J,)) -> (qpos, travel,
     qpos after closing): closed 1 s, then pulled along the six world axes 1 s each;
-  first(the same) -> (Pulled, qpos after closing): closed and pulled along +x, the Pulled's
-    queries left at 0;
+  first(the same) -> (Pulled, qpos after closing): closed and pulled along +x;
   more(mw, dw, Pulled) -> Pulled: the first's state pulled the other five times;
   queries(dj, obj_pos, obj_quat, q, qpos after closing) -> (pen_obj, pen_env, contacts): the
     penetrations at the grasp as given and the hand geoms touching the object once closed."""
@@ -299,8 +296,7 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
     return jax.lax.scan(body, (d, travel), None, length=n_phase)[0]
 
   def closed(mw, dw, obj_pos, obj_quat, R_root_world, q):
-    """(d after closing and the first pull, Pulled without its state or queries, qpos after
-    closing)."""
+    """(d after closing and the first pull, Pulled without its state, qpos after closing)."""
     start, target = protocol_targets(sim.hand, q, signs)
     zero = jnp.zeros(3, dw.qpos.dtype)
     d, _ = jax.lax.scan(lambda d, _: (step(mw, d, target, zero), None),
@@ -308,8 +304,7 @@ def _one_grasp(sim: Sim, signs: np.ndarray, mj):
     ref, qpos_closed = d.xipos[obj], d.qpos
     d, travel = pull(mw, d, jnp.zeros((), dw.qpos.dtype), ref, target, R_root_world,
                      jnp.asarray(pulls[0], dw.qpos.dtype))
-    unset = jnp.zeros((), dw.qpos.dtype)  # the queries, filled in by warp_runner's first_b
-    return d, Pulled((), ref, travel, target, R_root_world, unset, unset, jnp.zeros((), jnp.int32)), qpos_closed
+    return d, Pulled((), ref, travel, target, R_root_world), qpos_closed
 
   def the_other_pulls(mw, d, p: Pulled):
     """(d, travel) after pulls 2-6, from d after the first."""
